@@ -22,7 +22,7 @@ from sharedgrasp.control.poses import (
 )
 from sharedgrasp.control.shared_control import ControllerConfig, GraspTarget
 from sharedgrasp.grasping.candidates import CandidateConfig, GraspCandidateGenerator
-from sharedgrasp.grasping.collision import TableBox
+from sharedgrasp.grasping.collision import HandCollisionChecker, TableBox
 from sharedgrasp.grasping.gripper import load_gripper
 from sharedgrasp.grasping.selection import GraspSelector, SelectionConfig
 from sharedgrasp.kinematics.ik import IkConfig, NullSpaceIK
@@ -89,6 +89,13 @@ class Plan:
         return self.objects[i].target.number if d[i] <= max_distance_m else None
 
 
+def _object_points(obj, compensate: bool) -> np.ndarray:
+    """An object's points as the planner sees it: the completed cloud if matched, else the scan."""
+    if compensate and obj.matched:
+        return obj.result.completed_points_base
+    return obj.cluster.points_base
+
+
 def _object_base(obj) -> np.ndarray:
     """Where the object stands: the matched template's origin, or the cluster's lowest centre."""
     if obj.result.matched and obj.result.T_base_object is not None:
@@ -110,43 +117,116 @@ class GraspPlanner:
         self.generator = GraspCandidateGenerator(load_gripper(), self.config.candidates)
         self.selector = GraspSelector(arm, config=self.config.selection)
         self.tracker = NullSpaceIK(arm, self.config.ik)
+        self.hand_checker = HandCollisionChecker(
+            self.generator.gripper, self.config.candidates.octree_resolution_m
+        )
         self._p_shoulder = arm.fk(arm.q_prefer, "arm_1_link")[:3, 3]
 
-    def _first_trackable(self, ranked, q_seed: np.ndarray, limit: int = 25):
+    def _first_trackable(self, ranked, q_seed: np.ndarray, carries=(), limit: int = 25):
         """The best-ranked grasp that the session's own per-tick IK reaches from ``q_seed`` along
-        the automatic grasp's path (straight to the pre-grasp, then to the grasp, at the
-        controller's speeds, then 2 s to settle), within 1 cm and 0.1 rad.
+        the automatic grasp's path; None if none of the first ``limit`` is reachable.
 
         The C++ search may find a solution on a branch of the self-motion the per-tick IK,
         bounded by joint limits and speeds, cannot travel to; such a grasp would be selected and
-        never reached. At most ``limit`` grasps are tried; None if none is reachable.
+        never reached.
+        """
+        for grasp in ranked[:limit]:
+            if self._trackable(grasp.T_base_grasp, grasp.q, q_seed, carries):
+                return grasp
+        return None
+
+    def _trackable(self, T_grasp: np.ndarray, q_posture: np.ndarray, q_seed: np.ndarray, carries=()) -> bool:
+        """Whether the per-tick IK, steered towards ``q_posture`` as in the session, gets from
+        ``q_seed`` to ``T_grasp`` along the automatic grasp's path (straight to the pre-grasp,
+        then to the grasp, at the controller's speeds, then its reach timeout to settle) within
+        the controller's reach tolerances, then lifts the object and carries it by each of
+        ``carries`` ((3,) translations [m] from the grasp to a place pose over the box, the
+        operator's part, with the default posture) while tracking within them too.
+
+        The lift matters as much as the reach: on some branches a straight lift at constant
+        orientation drives a wrist joint into its limit, the arm falls behind and then catches
+        up with a jerk that shakes the bottle out of the fingers.
         """
         c = self.config.controller
         dt = 0.01
-        for grasp in ranked[:limit]:
-            T_grasp = grasp.T_base_grasp
-            T_pre = translate_along_approach(T_grasp, -c.pregrasp_offset_m)
-            q = np.asarray(q_seed, dtype=float).copy()
+        T_pre = translate_along_approach(T_grasp, -c.pregrasp_offset_m)
+        T_lift = T_grasp.copy()
+        T_lift[2, 3] += c.lift_height_m
+        q = np.asarray(q_seed, dtype=float).copy()
+
+        def within(q: np.ndarray, T: np.ndarray) -> bool:
+            T_q = self.arm.fk(q)
+            return bool(
+                np.linalg.norm(T_q[:3, 3] - T[:3, 3]) <= c.reach_tolerance_m
+                and rotation_angle(T_q[:3, :3], T[:3, :3]) <= c.reach_tolerance_rad
+            )
+
+        self.tracker.set_preferred_posture(q_posture)
+        try:
             T_now = self.arm.fk(q)
             for T_a, T_b in ((T_now, T_pre), (T_pre, T_grasp)):
-                dist = float(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3]))
-                angle = rotation_angle(T_a[:3, :3], T_b[:3, :3])
-                duration = max(
-                    c.min_segment_s, dist / c.approach_speed_m_s, angle / c.approach_rot_speed_rad_s
-                )
-                for k in range(1, int(duration / dt) + 1):
-                    q = self.tracker.step(
-                        q, interpolate_pose(T_a, T_b, minimum_jerk_fraction(k * dt / duration)), dt
-                    )
+                for T in self._segment_poses(T_a, T_b, dt):
+                    q = self.tracker.step(q, T, dt)
             for _ in range(int(c.reach_timeout_s / dt)):
                 q = self.tracker.step(q, T_grasp, dt)
-            T_end = self.arm.fk(q)
-            if (
-                np.linalg.norm(T_end[:3, 3] - T_grasp[:3, 3]) <= c.reach_tolerance_m
-                and rotation_angle(T_end[:3, :3], T_grasp[:3, :3]) <= c.reach_tolerance_rad
-            ):
-                return grasp
-        return None
+            if not within(q, T_grasp):
+                return False
+            for T in self._segment_poses(T_grasp, T_lift, dt):
+                q = self.tracker.step(q, T, dt)
+                if not within(q, T):
+                    return False
+            self.tracker.set_preferred_posture(None)
+            for offset in carries:
+                T_place = T_grasp.copy()
+                T_place[:3, 3] += offset
+                q_carry = q
+                for T in self._segment_poses(T_lift, T_place, dt):
+                    q_carry = self.tracker.step(q_carry, T, dt)
+                    if not within(q_carry, T):
+                        return False
+            return True
+        finally:
+            self.tracker.set_preferred_posture(None)
+
+    def _segment_poses(self, T_a: np.ndarray, T_b: np.ndarray, dt: float):
+        """The poses, one per tick, of the controller's automatic segment from T_a to T_b."""
+        duration = self.config.controller.segment_duration_s(T_a, T_b)
+        for k in range(1, int(duration / dt) + 1):
+            yield interpolate_pose(T_a, T_b, minimum_jerk_fraction(k * dt / duration))
+
+    def _flipped_variant(self, best, obj, table, q_seed, p_base_drop, carries=()):
+        """The arm solution of ``best`` turned half a turn about its approach (the fingers
+        swapped), or None if that variant is not also collision-free, placeable and trackable.
+
+        The controller takes whichever variant is nearer the operator's hand; the two need very
+        different wrists (the last joint turns by about pi), so each must be checked on its own.
+        """
+        T_flip = best.T_base_grasp.copy()
+        T_flip[:3, 1:3] *= -1.0
+        if p_base_drop is not None and not len(self._placeable(T_flip[None], obj, p_base_drop, q_seed)):
+            return None
+        flipped = self.selector.select(T_flip[None], q_seed=q_seed, table=table).best
+        if flipped is None or not self._trackable(flipped.T_base_grasp, flipped.q, q_seed, carries):
+            return None
+        return flipped.q
+
+    def _approach_clear(self, T_grasp: np.ndarray, others_base: np.ndarray) -> np.ndarray:
+        """Mask of the grasps (K, 4, 4) whose open hand, moved straight from the pre-grasp to the
+        grasp as the automatic grasp does, touches none of ``others_base`` (M, 3), the points of
+        every other object in the scene (checked at the ends and every 2 cm between).
+
+        Candidates are generated on one object's cloud and checked against it alone; a grasp
+        that fits its bottle can still brush the neighbour on the way in and knock it over.
+        """
+        if not len(T_grasp) or not len(others_base):
+            return np.ones(len(T_grasp), dtype=bool)
+        offset = self.config.controller.pregrasp_offset_m
+        fractions = np.linspace(0.0, 1.0, int(np.ceil(offset / 0.02)) + 1)
+        poses = np.repeat(T_grasp[None], len(fractions), axis=0)  # (F, K, 4, 4)
+        poses[:, :, :3, 3] -= (offset * (1.0 - fractions))[:, None, None] * T_grasp[None, :, :3, 0]
+        poses = poses.reshape(-1, 4, 4)
+        hit = self.hand_checker.check(poses, others_base).object_hit.reshape(len(fractions), len(T_grasp))
+        return ~hit.any(axis=0)
 
     def _placeable(self, T_grasp: np.ndarray, obj, p_base_drop: np.ndarray, q_seed: np.ndarray) -> np.ndarray:
         """The grasps whose place poses over every point of ``p_base_drop`` (3,) or (S, 3) the arm
@@ -197,7 +277,7 @@ class GraspPlanner:
         t_cand = t_sel = 0.0
         for number, obj in enumerate(seen, start=1):
             use_template = self.config.compensate and obj.matched
-            cloud = obj.result.completed_points_base if use_template else obj.cluster.points_base
+            cloud = _object_points(obj, self.config.compensate)
             ta = time.perf_counter()
             cands = self.generator.generate(
                 cloud,
@@ -218,26 +298,49 @@ class GraspPlanner:
                 azimuth <= self.config.max_approach_azimuth_deg
             )
             side = cands.T_base_grasp[keep]
+            others = [_object_points(o, self.config.compensate) for o in scene.objects if o is not obj]
+            clear = self._approach_clear(side, np.concatenate(others) if others else np.empty((0, 3)))
+            blocked = int((~clear).sum())
+            side = side[clear]
             placeable = side
             if p_base_drop is not None and len(side):
                 placeable = self._placeable(side, obj, p_base_drop, q_seed)
             sel = self.selector.select(placeable, q_seed=q_seed, table=table, rank_all=True)
-            best = self._first_trackable(sel.ranked, q_seed)
+            carries = (
+                ()
+                if p_base_drop is None
+                else [p - _object_base(obj) for p in np.atleast_2d(np.asarray(p_base_drop, dtype=float))]
+            )
+            best = self._first_trackable(sel.ranked, q_seed, carries)
             sel.counts["not_trackable"] = len(sel.ranked) if best is None else sel.ranked.index(best)
-            sel.counts["too_steep"] = len(cands) - len(side)
+            sel.counts["too_steep"] = len(cands) - len(side) - blocked
+            sel.counts["approach_blocked"] = blocked
             sel.counts["cannot_place"] = len(side) - len(placeable)
-            t_cand += tb - ta
-            t_sel += time.perf_counter() - tb
             name = obj.result.template_name or f"object_{number}"
             if best is None:
                 reason = f"no feasible grasp among {len(cands.T_base_grasp)} candidates ({sel.counts})"
                 target = GraspTarget(number, name, None, reason)
                 log.warning("#%d %s: %s", number, name, reason)
             else:
-                target = GraspTarget(number, name, sel.best.T_base_grasp, q_grasp=sel.best.q)
-                log.info(
-                    "#%d %s: C = %.4f from %d candidates", number, name, sel.best.C, len(cands.T_base_grasp)
+                q_flipped = self._flipped_variant(best, obj, table, q_seed, p_base_drop, carries)
+                target = GraspTarget(
+                    number,
+                    name,
+                    best.T_base_grasp,
+                    symmetric_about_approach=q_flipped is not None,
+                    q_grasp=best.q,
+                    q_grasp_flipped=q_flipped,
                 )
+                log.info(
+                    "#%d %s: C = %.4f from %d candidates%s",
+                    number,
+                    name,
+                    best.C,
+                    len(cands.T_base_grasp),
+                    "" if q_flipped is not None else " (its half-turn variant is not reachable)",
+                )
+            t_cand += tb - ta
+            t_sel += time.perf_counter() - tb
             planned.append(
                 PlannedObject(
                     target,

@@ -88,6 +88,12 @@ class ControllerConfig:
     reach_tolerance_rad: float = 0.1
     reach_timeout_s: float = 2.0
 
+    def segment_duration_s(self, T_start: np.ndarray, T_goal: np.ndarray) -> float:
+        """Duration of an automatic segment between two poses [s] at the configured speeds."""
+        dist = float(np.linalg.norm(T_goal[:3, 3] - T_start[:3, 3]))
+        angle = rotation_angle(T_start[:3, :3], T_goal[:3, :3])
+        return max(self.min_segment_s, dist / self.approach_speed_m_s, angle / self.approach_rot_speed_rad_s)
+
     def validate(self) -> None:
         for name in ("pregrasp_offset_m", "grasp_radius_m", "abort_radius_m", "approach_speed_m_s"):
             if not getattr(self, name) > 0:
@@ -115,8 +121,11 @@ class GraspTarget:
     # assignments are the same grasp, and the controller takes the one nearer the hand.
     symmetric_about_approach: bool = True
     # The arm configuration the grasp was selected with (eq. 8-10), if known: the controller
-    # hands it to the IK as its preferred posture while it assists towards this grasp.
+    # hands it to the IK as its preferred posture while it assists towards this grasp. With a
+    # known q_grasp the half-turn variant is taken only if its own configuration is known too
+    # (the two need very different wrists; a planner that checked only one says so).
     q_grasp: np.ndarray | None = None
+    q_grasp_flipped: np.ndarray | None = None
 
     @property
     def feasible(self) -> bool:
@@ -203,6 +212,7 @@ class SharedController:
         self._last_cmd: np.ndarray | None = None
         self._last_alpha = 1.0
         self._active_grasp: np.ndarray | None = None
+        self._active_q: np.ndarray | None = None  # the IK posture of the active grasp variant
         self._last_t_s: float | None = None
         self._events: list[Event] = []
 
@@ -252,15 +262,17 @@ class SharedController:
     def _engage(self, T_base_hand: np.ndarray) -> None:
         """Fix the grasp variant for this assistance: the one nearer the hand's orientation
         (so the SLERP of eq. 13 takes the short way and never flips mid-assistance)."""
-        T = self.selected.T_base_grasp
-        self._active_grasp = T
-        if self.selected.symmetric_about_approach:
+        target = self.selected
+        T = target.T_base_grasp
+        self._active_grasp, self._active_q = T, target.q_grasp
+        flip_known = target.q_grasp is None or target.q_grasp_flipped is not None
+        if target.symmetric_about_approach and flip_known:
             flipped = T.copy()
             flipped[:3, 1:3] *= -1.0  # half turn about the approach (x) axis
             if rotation_angle(T_base_hand[:3, :3], flipped[:3, :3]) < rotation_angle(
                 T_base_hand[:3, :3], T[:3, :3]
             ):
-                self._active_grasp = flipped
+                self._active_grasp, self._active_q = flipped, target.q_grasp_flipped
 
     def _distance(self, T_base_hand: np.ndarray) -> float:
         if self.selected is None or not self.selected.feasible:
@@ -302,7 +314,7 @@ class SharedController:
     def _out(self, T_cmd, gripper_close, alpha, distance, reanchor=False) -> ControlOutput:
         assisting = self.state in (ControlState.ASSISTANCE, ControlState.GRASPING)
         return ControlOutput(
-            q_posture=self.selected.q_grasp if assisting and self.selected is not None else None,
+            q_posture=self._active_q if assisting and self._active_grasp is not None else None,
             T_base_ee_cmd=T_cmd,
             gripper_close=gripper_close,
             state=self.state,
@@ -315,10 +327,7 @@ class SharedController:
         )
 
     def _segment_to(self, T_start: np.ndarray, T_goal: np.ndarray, t_s: float) -> _Segment:
-        c = self.config
-        dist = float(np.linalg.norm(T_goal[:3, 3] - T_start[:3, 3]))
-        angle = rotation_angle(T_start[:3, :3], T_goal[:3, :3])
-        duration = max(c.min_segment_s, dist / c.approach_speed_m_s, angle / c.approach_rot_speed_rad_s)
+        duration = self.config.segment_duration_s(T_start, T_goal)
         return _Segment(T_start.copy(), T_goal.copy(), t_s, duration)
 
     # -- states -------------------------------------------------------------------------------

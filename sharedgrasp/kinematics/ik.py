@@ -3,7 +3,7 @@
 Each iteration maps the end-effector pose error (eq. 5) to a joint step through a damped
 SVD pseudo-inverse of the Jacobian, and spends the arm's redundancy on a secondary task,
 the descent of the preferred-posture cost (eq. 7), projected into the Jacobian's null space
-(eq. 6). Two choices the paper leaves open:
+(eq. 6). Three choices the paper leaves open:
 
 - The projector is the exact ``I - J^+ J`` of the undamped pseudo-inverse, while the task
   term uses the damped ``J#``; near a singularity the damped ``I - J# J`` would let the
@@ -13,6 +13,10 @@ the descent of the preferred-posture cost (eq. 7), projected into the Jacobian's
   solved again; the null-space motion is then scaled down so that it never pushes a joint
   into its limit (a joint pinned by the secondary task would cost the primary task a
   degree of freedom).
+- Position has priority over orientation (``IkConfig.position_priority``): the orientation
+  error is corrected in the null space of the position task, so an orientation the wrist
+  cannot reach never pulls the gripper away from the commanded point. Where the whole pose is
+  reachable this converges to the same solution as the single 6-D step of eq. (6).
 
 :meth:`NullSpaceIK.step` is one iteration with a bounded joint step, what the control loop
 calls every tick; :meth:`NullSpaceIK.solve` iterates it from a seed until converged. The
@@ -62,6 +66,8 @@ class IkConfig:
         ``stall_improvement`` (relative) over this many iterations.
     stall_improvement : relative improvement that counts as progress.
     theta_prefer_rad : preferred posture override (7 angles [rad]); None takes the model's.
+    step_error_clamp_m, step_error_clamp_rad : per-iteration error clamp of :meth:`NullSpaceIK.step`.
+    position_priority : solve the position first and the orientation in its null space.
     """
 
     # Full Gauss-Newton steps; the joint step bound keeps them small far from the target.
@@ -87,6 +93,12 @@ class IkConfig:
     # it, so one linearised step never swings the arm far along a bad direction.
     step_error_clamp_m: float = 0.03
     step_error_clamp_rad: float = 0.15
+    # Position before orientation. Eq. (6) solves the 6-D error in one least-squares step; when
+    # the orientation is out of reach (a wrist joint at its limit) that step trades position for
+    # orientation, and the gripper swings away from where it was sent (measured in a run: 27 cm
+    # off a commanded point, sweeping bottles over). With priority the orientation is corrected
+    # only in the position's null space. Where the whole pose is reachable both converge to it.
+    position_priority: bool = True
 
     def validate(self) -> None:
         positive = {
@@ -194,6 +206,11 @@ def _damped_svd(J: np.ndarray, threshold: float, damping_max: float):
     lam2 = np.where(s < threshold, (1.0 - (s / threshold) ** 2) * damping_max**2, 0.0)
     denom = s**2 + lam2
     return U, np.divide(s, denom, out=np.zeros_like(s), where=denom > 0.0), Vt
+
+
+def _row_space(J: np.ndarray) -> np.ndarray:
+    """``Vt`` of J's thin SVD (its row-space basis): ``I - Vt^T Vt`` projects onto J's null space."""
+    return np.linalg.svd(J, full_matrices=False)[2]
 
 
 def reach_bound(arm: ArmModel) -> tuple[np.ndarray, float]:
@@ -394,6 +411,12 @@ class NullSpaceIK:
         ratio = float(np.max(np.abs(dq_task) / bound))
         if ratio > 1.0:
             dq_task /= ratio
+        e_p = cfg.task_gain * e[:3]
+        if cfg.position_priority and np.linalg.norm(e_p - J[:3] @ dq_task) > np.linalg.norm(e_p):
+            # The 6-D step would move the gripper away from the commanded point (to first order)
+            # to gain orientation: the pose is not reachable from here. Position goes first.
+            dq_task, free = self._prioritized_task_step(cfg.task_gain * e, J, lo, hi, bound)
+            Vt = _row_space(J[:, free]) if free.sum() > J.shape[0] else None
         if Vt is None or cfg.null_space_gain == 0.0:
             return dq_task
         phi = -cfg.null_space_gain * self.K_w * (q - self.theta_prefer)  # eq. (7): phi = -grad G
@@ -413,6 +436,43 @@ class NullSpaceIK:
         # scaled by the largest beta in [0, 1] that keeps the sum inside both boxes.
         beta = _largest_scale(dq_task, dq_null, np.maximum(lo, -bound), np.minimum(hi, bound))
         return dq_task + beta * dq_null
+
+    def _prioritized_task_step(self, e_task, J, lo, hi, bound):
+        """Position first, orientation in what the position leaves free (task priority).
+
+        The position step is ``J_p# e_p`` with progressive joint clamping; the orientation step
+        is ``(J_r N_p)# (e_r - J_r dq_p)`` with ``N_p`` the null-space projector of the position
+        Jacobian over the joints still free (Nakamura, Hanafusa & Yoshikawa, IJRR 1987; Siciliano
+        & Slotine, ICAR 1991), so to first order it does not move the end effector. A joint whose
+        orientation step would cross its limit is removed from that step and the rest solved again;
+        the orientation step is then scaled into the per-joint step bound.
+        Returns the step, inside ``[max(lo, -bound), min(hi, bound)]``, and the free-joint mask.
+        """
+        cfg = self.config
+        lo_b, hi_b = np.maximum(lo, -bound), np.minimum(hi, bound)
+        dq_p, free, _ = self._clamped_task_step(e_task[:3], J[:3], lo, hi)
+        ratio = float(np.max(np.abs(dq_p) / bound))
+        if ratio > 1.0:
+            dq_p /= ratio
+        free_r = free.copy()
+        dq_r = np.zeros_like(dq_p)
+        residual = e_task[3:] - J[3:] @ dq_p
+        while free_r.sum() > 3:
+            Jp, Jr = J[:3, free_r], J[3:, free_r]
+            Vp = _row_space(Jp)
+            A = Jr - (Jr @ Vp.T) @ Vp  # J_r N_p, N_p = I - V_p^T V_p
+            U, inv, Vt = _damped_svd(A, cfg.damping_threshold, cfg.damping_max)
+            dq_r[:] = 0.0
+            dq_r[free_r] = Vt.T @ (inv * (U.T @ residual))
+            total = dq_p + dq_r
+            over = free_r & ((total < lo - 1e-12) | (total > hi + 1e-12))
+            if not over.any():
+                break
+            free_r &= ~over
+        else:
+            dq_r[:] = 0.0
+        beta = _largest_scale(dq_p, dq_r, lo_b, hi_b)
+        return dq_p + beta * dq_r, free
 
     def _clamped_task_step(self, e_task: np.ndarray, J: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         """``J# e`` (eq. 6, first term) with progressive joint clamping.

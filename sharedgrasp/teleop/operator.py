@@ -183,6 +183,12 @@ class OperatorParams:
       2 cm/s before judging the error (assumed; operators "move and wait" under lag, Ferrell,
       IEEE THFE 1965), at most ``settle_timeout_s`` = 1.5 s (assumed).
     - ``max_submovements``: 30 per goal, a safeguard; the event log reports a goal given up.
+    - ``unfollowed_corrections``: after 2 corrections of a goal that the end-effector did not
+      follow (the end-effector was seen to move less than half the correction), the
+      operator stops correcting that part and accepts it as it is: a person who sees the robot
+      not turn with the hand stops winding the wrist (assumed; the number is a safeguard like
+      ``max_submovements``, not a measured value). Without it, an orientation the arm cannot
+      take winds the hand up by the same error on every correction.
 
     Buttons
     - ``click_hold_s``: 0.1 s between pressing and releasing in a trigger or button click
@@ -224,6 +230,7 @@ class OperatorParams:
     settle_speed_m_s: float = 0.02
     settle_timeout_s: float = 1.5
     max_submovements: int = 30
+    unfollowed_corrections: int = 2
     click_hold_s: float = 0.1
     max_grasp_requests: int = 3
     tremor_rms_m: float = 1e-4
@@ -249,6 +256,8 @@ class OperatorParams:
             raise ConfigError(f"tremor_band_hz must satisfy 0 < low < high < {nyquist} Hz, got {(lo, hi)}")
         if self.throughput_bit_s <= 0 or self.min_submovement_s <= 0:
             raise ConfigError("throughput_bit_s and min_submovement_s must be positive")
+        if self.unfollowed_corrections < 1:
+            raise ConfigError(f"unfollowed_corrections must be >= 1, got {self.unfollowed_corrections}")
         if self.max_submovements < 1:
             raise ConfigError(f"max_submovements must be >= 1, got {self.max_submovements}")
         if self.max_grasp_requests < 1:
@@ -673,6 +682,9 @@ class SimulatedOperator:
         self._phase = "start"
         self._t_phase = self._t0
         self._n_sub = 0
+        self._unfollowed = [0, 0]  # corrections of the current goal the end-effector did not follow
+        self._prev_errors = (0.0, 0.0)  # the errors the last correction set out to remove
+        self._prev_seen: np.ndarray | None = None  # the end-effector pose seen when it was planned
         self._t_moved = self._t0
         self._pending_select: int | None = None
         self._trigger_ramps = [(self._t0, 0.0, 0.0)]  # (t start, from, to), in time order
@@ -868,7 +880,12 @@ class SimulatedOperator:
         e_pos = goal.T_base_ee[:3, 3] - T_seen[:3, 3]
         R_err = goal.T_base_ee[:3, :3] @ T_seen[:3, :3].T
         e_rot = _matrix_rotvec(R_err)
-        if np.linalg.norm(e_pos) <= goal.tol_pos_m and np.linalg.norm(e_rot) <= goal.tol_rot_rad:
+        pos_ok, rot_ok = self._judge_errors(t, goal, T_seen, e_pos, e_rot)
+        if not pos_ok and self._unfollowed[0] >= self.params.unfollowed_corrections:
+            e_pos = np.zeros(3)
+        if not rot_ok and self._unfollowed[1] >= self.params.unfollowed_corrections:
+            R_err = np.eye(3)
+        if pos_ok and rot_ok:
             self._log(t, "reached", f"{goal.label}: {self._n_sub} sub-movements")
             self._phase = "act"
             self._act(t, goal)
@@ -887,6 +904,31 @@ class SimulatedOperator:
             "submovement",
             f"{self._n_sub}: {np.linalg.norm(seg.p1 - seg.p0):.4f} m in {seg.duration:.3f} s",
         )
+
+    def _judge_errors(self, t: float, goal: Goal, T_seen: np.ndarray, e_pos, e_rot) -> tuple[bool, bool]:
+        """Whether the position and the orientation are good enough: within the goal's
+        tolerance, or accepted after ``unfollowed_corrections`` corrections that the
+        end-effector did not follow (it was seen to move less than half the correction)."""
+        errors = (float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot)))
+        tolerances = (goal.tol_pos_m, goal.tol_rot_rad)
+        if self._n_sub == 0:
+            self._unfollowed = [0, 0]
+        elif self._prev_seen is not None:
+            moved = (
+                float(np.linalg.norm(T_seen[:3, 3] - self._prev_seen[:3, 3])),
+                float(np.linalg.norm(_matrix_rotvec(T_seen[:3, :3] @ self._prev_seen[:3, :3].T))),
+            )
+            for i, part in enumerate(("position", "orientation")):
+                if self._prev_errors[i] > tolerances[i] and moved[i] < 0.5 * self._prev_errors[i]:
+                    self._unfollowed[i] += 1
+                    if self._unfollowed[i] == self.params.unfollowed_corrections:
+                        self._log(t, "accepted", f"{goal.label}: the robot does not follow the {part}")
+        limit = self.params.unfollowed_corrections
+        accepted = (self._unfollowed[0] >= limit, self._unfollowed[1] >= limit)
+        # What the next correction will ask for (an accepted part is not corrected any more).
+        self._prev_errors = tuple(0.0 if accepted[i] else errors[i] for i in range(2))
+        self._prev_seen = T_seen
+        return errors[0] <= tolerances[0] or accepted[0], errors[1] <= tolerances[1] or accepted[1]
 
     def _submovement(self, t: float, goal: Goal, e_pos: np.ndarray, R_err: np.ndarray) -> _Segment:
         """Plan a minimum-jerk hand movement that would remove the perceived error, plus motor noise."""
