@@ -40,6 +40,7 @@ from sharedgrasp.sim.world import World, WorldConfig
 from sharedgrasp.sim.xtion import Xtion, XtionConfig
 from sharedgrasp.tasks import (
     DROP_CLEARANCE_M,
+    DROP_SPOTS_M,
     SCENARIO_ORDER,
     PickPlace,
     drop_pose,
@@ -271,8 +272,13 @@ class Session:
                 table.top_height_m, (float(center[0]), float(center[1])), tuple(table.extents_m[:2])
             ),
             q_seed=self.q_cmd,
+            # Each object of a task has its own spot in the box; which one is the operator's
+            # choice, so a grasp must place at every spot.
             p_base_drop=np.array(
-                [*self.scene.box.center_m[:2], self.scene.box.inner_max_m[2] + DROP_CLEARANCE_M]
+                [
+                    [*(self.scene.box.center_m[:2] + spot), self.scene.box.inner_max_m[2] + DROP_CLEARANCE_M]
+                    for spot in np.asarray(DROP_SPOTS_M)
+                ]
             ),
         )
         log.info("perception and grasp selection: %s ms", {k: round(v) for k, v in plan.time_ms.items()})
