@@ -2,7 +2,7 @@
 
 Run: ``python -m pytest benchmarks/bench_sim.py --benchmark-only``
 
-Side by side: our step (1/400 s, 100 solver iterations) against pybullet's default settings
+Side by side: our step (1/200 s, 100 solver iterations) against pybullet's default settings
 (1/240 s, 50 iterations) per simulated second; ``Robot.command_arm`` (one motor call per joint, so
 each joint gets its URDF velocity limit) against a single ``setJointMotorControlArray`` call; a
 scene build against loading the robot alone.
@@ -32,7 +32,7 @@ def _scene(config: WorldConfig | None, name: str) -> Scene:
 
 
 @pytest.mark.parametrize("name", ["single", "multi"])
-@pytest.mark.parametrize("settings", ["ours_400Hz_100it", "pybullet_default_240Hz_50it"])
+@pytest.mark.parametrize("settings", ["ours_200Hz_100it", "pybullet_default_240Hz_50it"])
 def test_one_simulated_second(benchmark, name, settings):
     """Wall time per simulated second at rest (scene settled, arm holding)."""
     config = (

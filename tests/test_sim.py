@@ -66,8 +66,8 @@ def test_step_for_keeps_exact_time_at_any_step():
         counts = [world.step_for(TICK_S) for _ in range(100)]
         assert set(counts) == {2, 3}  # 2.4 steps per tick, carried over
         assert world.time_s == pytest.approx(1.0, abs=1.0 / 240.0)
-    with World() as world:
-        assert [world.step_for(TICK_S) for _ in range(10)] == [4] * 10
+    with World() as world:  # the default step divides the 100 Hz tick: the same count every tick
+        assert [world.step_for(TICK_S) for _ in range(10)] == [round(TICK_S / world.time_step_s)] * 10
 
 
 def test_world_rejects_bad_use():

@@ -26,8 +26,8 @@ ROOT_LINK = "base_footprint"
 LIMIT_SLACK_RAD = 1e-6  # configurations this close outside a limit count as on it
 
 # Motor gains of pybullet's position controller (the joint motor constraint removes this fraction
-# of the position error per step; pybullet's defaults are 0.1 / 1.0). 0.5 at the 1/400 s step is
-# a ~5 ms time constant: a 100 Hz target ramp is tracked within about one tick's motion, without
+# of the position error per step; pybullet's defaults are 0.1 / 1.0). 0.5 at the 1/200 s step is
+# a ~10 ms time constant: a 100 Hz target ramp is tracked within about one tick's motion, without
 # overshoot; forces stay capped at the URDF efforts.
 ARM_POSITION_GAIN = 0.5
 ARM_VELOCITY_GAIN = 1.0

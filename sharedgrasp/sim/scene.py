@@ -387,6 +387,10 @@ class Scene:
         model = CatalogueObject.load(name)
         T = np.asarray(T_base_object, dtype=float)
         body = model.create_body(self.client, T)
+        # An object at rest may sleep (Bullet deactivates it after 2 s still and wakes it on any
+        # contact with a moving body): three bottles resting on the table otherwise cost twice
+        # the robot's share of every physics step (``benchmarks/bench_sim.py``).
+        p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=self.client)
         obj = SceneObject(key, body, model, T.copy())
         self.objects[key] = obj
         return obj

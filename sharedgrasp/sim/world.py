@@ -4,11 +4,13 @@ Every pybullet call in ``sharedgrasp.sim`` passes ``physicsClientId=world.client
 connects at import time and no module keeps global pybullet state, so several worlds can live
 in one process (e.g. one per worker).
 
-Time step. The control loop runs at 100 Hz (10 ms ticks). The physics step is 1/400 s: it
-divides the tick exactly (4 sub-steps, so a tick never jitters between 2 and 3 steps as it
-would at pybullet's default 1/240 s), and it is 1.7 times finer than that default, which keeps
-the force-limited finger contacts of a friction grasp stiff and free of chatter at a moderate
-cost (see ``benchmarks/bench_sim.py``).
+Time step. The control loop runs at 100 Hz (10 ms ticks). The physics step is 1/200 s: it
+divides the tick exactly (2 sub-steps, so a tick never jitters between 2 and 3 steps as it
+would at pybullet's default 1/240 s), with 100 solver iterations. Against 1/400 s it cuts the
+cost of the default run by a third (measured 2.2x -> 3.5x real time); the friction grasps are
+as good (``tests/test_sim.py``: each finger presses at its 50 N limit, the bottle is lifted,
+carried and dropped in the box; the default run gives the same placements at seeds 0-4). At
+50 iterations the solver stops short of the contact force (40-43 N of the 50 N), so 100 stay.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import pybullet as p
 
 from sharedgrasp.errors import ConfigError, SimulationError
 
-DEFAULT_TIME_STEP_S = 1.0 / 400.0
+DEFAULT_TIME_STEP_S = 1.0 / 200.0
 STANDARD_GRAVITY_MPS2 = 9.80665
 
 
@@ -30,10 +32,10 @@ class WorldConfig:
 
     Attributes
     ----------
-    time_step_s : physics step [s]; 1/400 by default (4 sub-steps per 100 Hz control tick).
+    time_step_s : physics step [s]; 1/200 by default (2 sub-steps per 100 Hz control tick).
     gravity_mps2 : magnitude of gravity along -z [m/s^2].
-    solver_iterations : constraint-solver iterations per step (pybullet's default is 50; more
-        iterations keep stacked friction contacts, as in a grasp, from creeping).
+    solver_iterations : constraint-solver iterations per step (pybullet's default is 50, which
+        leaves a squeezing finger's contact force short of its motor limit).
     """
 
     time_step_s: float = DEFAULT_TIME_STEP_S
