@@ -290,6 +290,29 @@ def test_symmetric_grasp_variant_nearer_the_hand_is_used():
     assert rotation_angle(out.T_base_ee_cmd[:3, :3], flipped_hand[:3, :3]) > 0.1
 
 
+def test_the_half_turned_variant_needs_its_own_arm_solution():
+    """A grasp selected with an arm configuration flips only if the flipped variant has one too,
+    and the IK is then steered towards that variant's configuration, not the other's."""
+    T_g = grasp_pose()
+    flipped_hand = T_g.copy()
+    flipped_hand[:3, 1:3] *= -1
+    flipped_hand[:3, 3] = translate_along_approach(T_g, -0.12)[:3, 3] + [-0.05, 0, 0]
+    q_g, q_flip = np.full(7, 0.1), np.full(7, -0.2)
+    unplanned = SharedController(SigmoidSlerpPolicy(), [GraspTarget(1, "bottle", T_g, q_grasp=q_g)])
+    out = unplanned.update(ControlInput(0.0, flipped_hand, select=1))
+    assert out.state in (ControlState.ASSISTANCE, ControlState.GRASPING)
+    np.testing.assert_array_equal(out.q_posture, q_g)
+    for k in range(1, 100):
+        out = unplanned.update(ControlInput(k * DT, flipped_hand))
+    assert rotation_angle(out.T_base_ee_cmd[:3, :3], flipped_hand[:3, :3]) > 0.1  # towards T_g
+    planned = SharedController(
+        SigmoidSlerpPolicy(), [GraspTarget(1, "bottle", T_g, q_grasp=q_g, q_grasp_flipped=q_flip)]
+    )
+    out = planned.update(ControlInput(0.0, flipped_hand, select=1))
+    np.testing.assert_array_equal(out.q_posture, q_flip)
+    np.testing.assert_allclose(out.T_base_ee_cmd[:3, :3], flipped_hand[:3, :3], atol=1e-9)
+
+
 def test_a_grasp_that_closes_on_nothing_returns_control():
     T_g = grasp_pose()
     pre = translate_along_approach(T_g, -0.12)[:3, 3]

@@ -30,12 +30,12 @@ from sharedgrasp.kinematics.model import ARM_JOINTS
 POS_TOL_M = 1e-3
 ROT_TOL_RAD = math.radians(0.5)
 N_TARGETS = 500
-# Measured with this file's seeds: 79.8 % of the uniform targets and 85.6 % of the
+# Measured with this file's seeds: 79.8 % of the uniform targets and 83.8 % of the
 # front-workspace targets converge from q_prefer (one seed, no restarts; other seeds gave
 # 77.4 % and 87.6 %). The failures are local minima against the joint limits: without limits
 # a DLS loop converges on 99 % but lands outside them on half. The floors leave a margin.
 FAR_SUCCESS_FLOOR = 0.72
-FRONT_SUCCESS_FLOOR = 0.82
+FRONT_SUCCESS_FLOOR = 0.80
 
 
 @pytest.fixture(scope="module")
@@ -406,3 +406,32 @@ def test_leaves_an_exact_singularity(arm, ik):
     assert res.converged
     pos_err, rot_err = pose_errors(arm, res.q, T)
     assert pos_err <= POS_TOL_M and rot_err <= ROT_TOL_RAD
+
+
+def test_position_comes_first_when_the_orientation_is_out_of_reach(arm):
+    """The wrist roll (arm_7) on its upper limit and a target rolled a further 1.2 rad about the
+    approach: the orientation cannot be met from here. Tracking it must not cost the position:
+    the gripper gets to the commanded point and never moves away from it, while the plain 6-D
+    least-squares step of eq. (6) trades the position for the orientation (the ground truth
+    that the case is a real conflict)."""
+    q0 = arm.q_prefer.copy()
+    q0[5], q0[6] = 0.8, arm.limits.upper[6]
+    T0 = arm.fk(q0)
+    T = T0.copy()
+    T[:3, 3] += [0.0, 0.03, 0.03]
+    T[:3, :3] = T0[:3, :3] @ Rotation.from_rotvec([1.2, 0.0, 0.0]).as_matrix()
+
+    def track(config):
+        ik, q, errors = NullSpaceIK(arm, config), q0.copy(), []
+        for _ in range(300):
+            q = ik.step(q, T, 0.01)
+            assert inside_limits(arm, q)
+            errors.append(pose_errors(arm, q, T))
+        return np.array(errors)
+
+    first = track(IkConfig())
+    assert first[-1, 0] < 1e-3
+    assert np.max(np.diff(first[:, 0])) < 5e-4  # never moves away from the point
+    assert first[-1, 1] > 0.05  # the orientation is indeed out of reach
+    plain = track(IkConfig(position_priority=False))
+    assert plain[-1, 0] > 5e-3

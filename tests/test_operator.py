@@ -151,7 +151,7 @@ def test_closed_loop_pick_and_place_reaches_every_goal():
         np.linalg.norm(plant_p[i] - goals[e.goal].T_base_ee[:3, 3]) for i, e in zip(idx, reached, strict=True)
     ]
     assert op.done and op.goal_index == len(goals)
-    assert not [e for e in op.events if e.kind == "gave_up"]
+    assert not [e for e in op.events if e.kind in ("gave_up", "accepted")]
     assert [e.goal for e in reached] == list(range(len(goals)))
     assert [s for _, s in selects] == [2]  # read at 100 Hz from a 90 Hz device: still one event
     assert max(triggers) == 1.0 and triggers[-1] == 0.0
@@ -368,3 +368,35 @@ def test_a_trigger_click_is_press_hold_release_and_unbegun_presses_can_be_cancel
     op._schedule_click(t_up)
     op._cancel_presses(t_up - 0.01)
     assert [op._trigger_value(t) for t in (t_up, t_up + ramp, t_up + 10)] == [0.0, 0.0, 0.0]
+
+
+class FrozenWristPlant(PerfectPlant):
+    """The end-effector follows the hand's position but keeps its orientation (a wrist on its
+    limit): what the operator sees never turns."""
+
+    def feed(self, sample) -> None:
+        if sample.tracking_valid:
+            R = self.T[:3, :3].copy()
+            self.T = self.mapper.map(sample.p_tracker_controller, sample.q_tracker_controller)
+            self.T[:3, :3] = R
+
+
+def test_an_orientation_the_robot_does_not_follow_is_accepted_not_wound_up():
+    goal = Goal(pose([0.7, -0.05, 0.85], Rotation.from_rotvec([0.0, 0.0, 0.8])))
+    op, plant = make([goal], seed=5)
+    plant.__class__ = FrozenWristPlant
+    samples = run(op, plant, t_end=60.0)
+    kinds = [e.kind for e in op.events]
+    assert op.done and "gave_up" not in kinds
+    assert [e.detail for e in op.events if e.kind == "accepted"] == [
+        f"{goal.label}: the robot does not follow the orientation"
+    ]
+    # The corrections stop: the hand turned by about the goal's rotation per unfollowed
+    # correction (plus the first), not by max_submovements times it.
+    n_sub = sum(k == "submovement" for k in kinds)
+    assert n_sub <= op.params.unfollowed_corrections + 3
+    q0, q1 = samples[0].q_tracker_controller, samples[-1].q_tracker_controller
+    turned = (Rotation.from_quat(q1) * Rotation.from_quat(q0).inv()).magnitude()
+    assert turned < (op.params.unfollowed_corrections + 1) * 0.8 + 0.3
+    # Its position is still brought within tolerance.
+    assert np.linalg.norm(plant.T[:3, 3] - goal.T_base_ee[:3, 3]) < goal.tol_pos_m + 5e-3

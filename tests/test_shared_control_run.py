@@ -10,7 +10,7 @@ from sharedgrasp.pipeline import RunConfig, Session
 
 @pytest.fixture(scope="module")
 def sc_run():
-    config = from_dict(RunConfig, {"scenario": "multi", "condition": "sc", "max_duration_s": 30.0})
+    config = from_dict(RunConfig, {"scenario": "multi", "condition": "sc", "max_duration_s": 60.0})
     session = Session(config, seed=0)
     try:
         result = session.run()
@@ -39,7 +39,13 @@ def test_the_robot_grasps_and_hands_back(sc_run):
     order = [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]
     assert order[:4] == ["initial", "assistance", "grasping", "post_grasping"]
     assert state["first_in_box"]
-    assert result.summary["objects_placed"] >= 1
+
+
+def test_the_default_run_places_every_bottle_without_knocking_any_over(sc_run):
+    result, _, _ = sc_run
+    assert result.summary["success"] and result.summary["objects_placed"] == 3
+    assert not [e for e in result.events if "knocked over" in e.text]
+    assert [row["object"] for row in result.summary["per_object"]] == ["bottle_1", "bottle_3", "bottle_2"]
 
 
 def test_invariants_over_the_whole_run(sc_run):

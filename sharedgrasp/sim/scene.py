@@ -390,7 +390,9 @@ class Scene:
         # An object at rest may sleep (Bullet deactivates it after 2 s still and wakes it on any
         # contact with a moving body): three bottles resting on the table otherwise cost twice
         # the robot's share of every physics step (``benchmarks/bench_sim.py``).
-        p.changeDynamics(body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=self.client)
+        p.changeDynamics(
+            body, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=self.client
+        )
         obj = SceneObject(key, body, model, T.copy())
         self.objects[key] = obj
         return obj
