@@ -30,11 +30,6 @@ ROT_TOL_RAD = math.radians(0.5)
 
 
 @pytest.fixture(scope="module")
-def arm():
-    return ArmModel()
-
-
-@pytest.fixture(scope="module")
 def ik(arm):
     logging.getLogger("sharedgrasp.kinematics.ik").setLevel(logging.ERROR)
     return NullSpaceIK(arm)

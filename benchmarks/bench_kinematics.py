@@ -13,18 +13,12 @@ import pinocchio as pin
 import pytest
 
 from sharedgrasp.kinematics.chain import DEFAULT_PENALTY_K, ArmChain
-from sharedgrasp.kinematics.model import ArmModel
 
 N_BATCH = 20_000
 N_LOOP = 2_000
 N_IK = 1_000
 TOL_POS_M = 1e-3
 TOL_ROT_RAD = np.deg2rad(0.5)
-
-
-@pytest.fixture(scope="module")
-def arm():
-    return ArmModel()
 
 
 @pytest.fixture(scope="module")

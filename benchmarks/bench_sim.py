@@ -20,11 +20,6 @@ from sharedgrasp.sim import Robot, Scene, World, WorldConfig
 TICK_S = 0.01
 
 
-@pytest.fixture(scope="module")
-def arm():
-    return ArmModel()
-
-
 def _scene(config: WorldConfig | None, name: str) -> Scene:
     scene = Scene.build(World(config), name)
     scene.settle(0.2)

@@ -59,6 +59,7 @@ Condition = Literal["sc", "hmd", "lcd"]
 CONDITION_DISPLAY = {"sc": "stereo", "hmd": "stereo", "lcd": "mono"}  # paper section IV.A
 KNOCKED_OVER_TILT_DEG = 20.0  # an upright bottle leaning further than this has fallen
 KNOCKED_OVER_SLIDE_M = 0.03  # ... or one pushed further than this from where it was planned
+MAX_GRASP_MOVES = 2  # an upright bottle's grasp follows it this often, then the robot gives up
 SETTLE_AFTER_OPERATOR_S = 3.0  # after the operator's last goal, time for a released object to settle
 CONDITION_POLICY = {"sc": "sigmoid", "hmd": "direct", "lcd": "direct"}
 
@@ -209,6 +210,7 @@ class Session:
         # shown nearest to where the object stood (the same rule the operator reads it by).
         self._planned_xy = {oid: self.scene.object_pose(oid)[:2, 3].copy() for oid in self.scene.objects}
         self._object_of_target: dict[int, str] = {}
+        self._grasp_moves: dict[str, int] = {}  # times an object's grasp moved with it
         if self.plan is not None:
             for oid, xy in self._planned_xy.items():
                 number = self.plan.number_nearest(xy, max_distance_m=0.05)
@@ -233,6 +235,7 @@ class Session:
             params=config.operator,
             seed=seed,
             observe_control=lambda t_s: ControlView.of(self.controller),
+            observe_gripper=lambda t_s: self.robot.gripper.opening_m(),
         )
 
     def _hand_quat_for(self, T_base_ee: np.ndarray) -> np.ndarray:
@@ -305,6 +308,31 @@ class Session:
             reason = f"{object_id} knocked over (tilted {tilt_deg:.0f} deg, moved {100 * moved_m:.1f} cm)"
             log.warning("%s: its grasp is no longer valid", reason)
             self.controller.invalidate_target(target.number, reason)
+            if tilt_deg <= KNOCKED_OVER_TILT_DEG:
+                self._move_grasp_with(target, object_id)
+
+    def _move_grasp_with(self, target: GraspTarget, object_id: str) -> None:
+        """An upright bottle pushed aside: its grasp moves with it (a bottle is symmetric about
+        its axis), if the arm still reaches the moved grasp; the assistance can then engage on
+        it again once the operator's hand has left the radius."""
+        moves = self._grasp_moves.get(object_id, 0)
+        if moves >= MAX_GRASP_MOVES:
+            log.warning("%s pushed away %d times: no assistance for it", object_id, moves + 1)
+            return
+        self._grasp_moves[object_id] = moves + 1
+        p_now = self.scene.object_pose(object_id)[:2, 3]
+        T_grasp = target.T_base_grasp.copy()
+        T_grasp[:2, 3] += p_now - self._planned_xy[object_id]
+        q_seed = target.q_grasp if target.q_grasp is not None else self.q_cmd  # solved 3 cm away
+        solution = self.ik.solve(T_grasp, q_seed)
+        if not solution.converged:
+            log.warning("%s: the moved grasp is out of reach; no assistance for it", object_id)
+            return
+        self._planned_xy[object_id] = p_now.copy()
+        self.controller.replace_target(
+            dataclasses.replace(target, T_base_grasp=T_grasp, q_grasp=solution.q, q_grasp_flipped=None)
+        )
+        log.info("%s stands upright where it was pushed: its grasp moved with it", object_id)
 
     def _inside_reach(self, T_base_cmd: np.ndarray) -> np.ndarray:
         """The IK target, its position clamped into the arm's reach ball around the shoulder.
@@ -391,7 +419,7 @@ class Session:
             for object_id in self._newly_placed(placements):
                 placements.append((t_s, object_id))
                 log.info("t=%.2fs %s is in the box (%d/%d)", t_s, object_id, len(placements), len(self.tasks))
-                if any(t.name == object_id for t in self.tasks[len(placements) :]):
+                if object_id in self._pending(placements):
                     # The experimenter puts the bottle back for the next repetition (experiment 1).
                     self.scene.set_object_pose(object_id, home_poses[object_id])
             if progress is not None:
@@ -449,12 +477,25 @@ class Session:
             ],
         }
 
+    def _pending(self, placements: list[tuple[float, str]]) -> list[str]:
+        """The task objects still to be placed (one entry per remaining pick), in task order."""
+        pending = [t.name for t in self.tasks]
+        for _, name in placements:
+            pending.remove(name)
+        return pending
+
     def _newly_placed(self, placements: list[tuple[float, str]]) -> list[str]:
-        """The current task's object, once it rests in the box and the gripper has let go."""
-        if len(placements) >= len(self.tasks) or self.robot.gripper.is_closing:
+        """A task object still to be placed, once it rests in the box and the gripper has let go.
+
+        Any pending object counts, not only the current pick's: an operator who gives up on one
+        bottle and places the next has placed that one.
+        """
+        if self.robot.gripper.is_closing:
             return []
-        name = self.tasks[len(placements)].name
-        return [name] if self.scene.in_box(name) else []
+        for name in dict.fromkeys(self._pending(placements)):
+            if self.scene.in_box(name):
+                return [name]
+        return []
 
     def _row(self, t_s, sample, est, T_hand, out: ControlOutput) -> dict:
         T_ee = self.robot.link_pose(self.arm.ee_frame)

@@ -184,7 +184,8 @@ class OperatorParams:
       IEEE THFE 1965), at most ``settle_timeout_s`` = 1.5 s (assumed).
     - ``max_submovements``: 30 per goal, a safeguard; the event log reports a goal given up.
     - ``unfollowed_corrections``: after 2 corrections of a goal that the end-effector did not
-      follow (the end-effector was seen to move less than half the correction), the
+      follow (the end-effector was seen to move less than half the correction, a shortfall
+      beyond three SD of the display's perception error), the
       operator stops correcting that part and accepts it as it is: a person who sees the robot
       not turn with the hand stops winding the wrist (assumed; the number is a safeguard like
       ``max_submovements``, not a measured value). Without it, an orientation the arm cannot
@@ -196,6 +197,11 @@ class OperatorParams:
       was not checked against the paper).
     - ``max_grasp_requests``: 3 trigger clicks in ``assistance`` without the robot taking over
       before the operator aborts the assistance and picks directly (a safeguard, assumed).
+    - ``missed_grasp_gap_m``: fingers seen shut to less than 1 cm hold nothing (the bottles are
+      6-6.5 cm across): the operator who closed them opens and tries again from the pre-grasp,
+      at most ``max_regrasps`` = 3 times per grasp (needs ``observe_gripper``; a safeguard,
+      assumed). People see a miss in the view and retry; without it an operator who misjudged
+      the depth (most often with the monocular view) would carry an empty gripper to the box.
 
     Tremor
     - ``tremor_rms_m``: 0.1 mm RMS in 3-D, band ``tremor_band_hz`` 8-12 Hz. Lakie et al., J
@@ -233,6 +239,8 @@ class OperatorParams:
     unfollowed_corrections: int = 2
     click_hold_s: float = 0.1
     max_grasp_requests: int = 3
+    missed_grasp_gap_m: float = 0.01
+    max_regrasps: int = 3
     tremor_rms_m: float = 1e-4
     tremor_band_hz: tuple[float, float] = (8.0, 12.0)
     tracker: ViveTrackingSpec = VIVE
@@ -260,6 +268,10 @@ class OperatorParams:
             raise ConfigError(f"unfollowed_corrections must be >= 1, got {self.unfollowed_corrections}")
         if self.max_submovements < 1:
             raise ConfigError(f"max_submovements must be >= 1, got {self.max_submovements}")
+        if not 0.0 < self.missed_grasp_gap_m < 0.05:
+            raise ConfigError(f"missed_grasp_gap_m must be in (0, 0.05) m, got {self.missed_grasp_gap_m}")
+        if self.max_regrasps < 0:
+            raise ConfigError(f"max_regrasps must be >= 0, got {self.max_regrasps}")
         if self.max_grasp_requests < 1:
             raise ConfigError(f"max_grasp_requests must be >= 1, got {self.max_grasp_requests}")
         if not 0.0 <= self.reacquire_offset_probability <= 1.0:
@@ -612,6 +624,9 @@ class SimulatedOperator:
         operator teleoperates directly and ignores any assistance; with it, it works with the
         assistance (see the module notes). With a controller that never assists, giving it
         changes nothing, so it can be given in every condition.
+    observe_gripper : callable ``observe_gripper(t_s) -> float``, optional
+        The finger gap the operator sees in the view [m], e.g. the gripper's measured opening;
+        with it an operator who closes on nothing notices and tries again.
     """
 
     def __init__(
@@ -629,6 +644,7 @@ class SimulatedOperator:
         t_start_s: float = 0.0,
         stereo_baseline_m: float | None = None,
         observe_control: Callable[[float], ControlView] | None = None,
+        observe_gripper: Callable[[float], float] | None = None,
     ):
         params = params or OperatorParams()
         if stereo_baseline_m is not None:
@@ -675,6 +691,10 @@ class SimulatedOperator:
         if observe_control is not None and not callable(observe_control):
             raise InputError(f"observe_control must be callable or None, got {observe_control!r}")
         self._observe_control = observe_control
+        if observe_gripper is not None and not callable(observe_gripper):
+            raise InputError(f"observe_gripper must be callable or None, got {observe_gripper!r}")
+        self._observe_gripper = observe_gripper
+        self._regrasps: dict[int, int] = {}  # grasp goal index -> times it was tried again
         self._ctl_obs: deque[tuple[float, ControlView]] = deque()
         self.events: list[OperatorEvent] = []
         # behaviour state
@@ -865,6 +885,8 @@ class SimulatedOperator:
             return
         elif self._phase == "dwell":
             self._log(t, "goal_done", goal.label)
+            if self._grasp_again(t, goal):
+                return
             self._goal_i += 1
             self._start_goal(t)
             return
@@ -905,10 +927,31 @@ class SimulatedOperator:
             f"{self._n_sub}: {np.linalg.norm(seg.p1 - seg.p0):.4f} m in {seg.duration:.3f} s",
         )
 
+    def _grasp_again(self, t: float, goal: Goal) -> bool:
+        """After closing on its own: if the fingers are seen shut on nothing, open and go back to
+        the goal before the grasp (the pre-grasp) to try again, at most ``max_regrasps`` times."""
+        if goal.gripper != "close" or self._observe_gripper is None or self._handed_back:
+            return False
+        gap_m = float(self._observe_gripper(t))
+        if not gap_m < self.params.missed_grasp_gap_m:
+            return False
+        tries = self._regrasps.get(self._goal_i, 0)
+        if tries >= self.params.max_regrasps:
+            self._log(t, "gave_up", f"{goal.label}: missed {tries + 1} times")
+            return False
+        self._regrasps[self._goal_i] = tries + 1
+        self._log(t, "missed", f"{goal.label}: the fingers closed on nothing ({1e3 * gap_m:.1f} mm); again")
+        t_release = t + self._uniform(self.params.confirm_press_s)
+        self._trigger_ramps = [(t_release, self._trigger_value(t), 0.0)]
+        self._goal_i = max(self._goal_i - 1, 0)
+        self._start_goal(t_release + self.params.trigger_ramp_s)
+        return True
+
     def _judge_errors(self, t: float, goal: Goal, T_seen: np.ndarray, e_pos, e_rot) -> tuple[bool, bool]:
         """Whether the position and the orientation are good enough: within the goal's
         tolerance, or accepted after ``unfollowed_corrections`` corrections that the
-        end-effector did not follow (it was seen to move less than half the correction)."""
+        end-effector did not follow (it was seen to move less than half the correction, by more
+        than three SD of the operator's perception of it)."""
         errors = (float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot)))
         tolerances = (goal.tol_pos_m, goal.tol_rot_rad)
         if self._n_sub == 0:
@@ -918,8 +961,21 @@ class SimulatedOperator:
                 float(np.linalg.norm(T_seen[:3, 3] - self._prev_seen[:3, 3])),
                 float(np.linalg.norm(_matrix_rotvec(T_seen[:3, :3] @ self._prev_seen[:3, :3].T))),
             )
+            # Only a shortfall the operator can tell from its own perception noise counts (with a
+            # monocular view the seen depth scatters by centimetres: seen motion alone says little).
+            pp = self.params.perception
+            dist = float(np.linalg.norm(T_seen[:3, 3] - self._p_view))
+            noise = (
+                math.hypot(pp.depth_sd_m(dist, self.display), pp.across_view_sd_m),
+                math.sqrt(3.0) * pp.orientation_sd_rad,
+            )
             for i, part in enumerate(("position", "orientation")):
-                if self._prev_errors[i] > tolerances[i] and moved[i] < 0.5 * self._prev_errors[i]:
+                shortfall = self._prev_errors[i] - moved[i]
+                if (
+                    self._prev_errors[i] > tolerances[i]
+                    and moved[i] < 0.5 * self._prev_errors[i]
+                    and shortfall > 3.0 * noise[i]
+                ):
                     self._unfollowed[i] += 1
                     if self._unfollowed[i] == self.params.unfollowed_corrections:
                         self._log(t, "accepted", f"{goal.label}: the robot does not follow the {part}")
