@@ -400,3 +400,56 @@ def test_an_orientation_the_robot_does_not_follow_is_accepted_not_wound_up():
     assert turned < (op.params.unfollowed_corrections + 1) * 0.8 + 0.3
     # Its position is still brought within tolerance.
     assert np.linalg.norm(plant.T[:3, 3] - goal.T_base_ee[:3, 3]) < goal.tol_pos_m + 5e-3
+
+
+def make_with_gripper(goals, gap_m, *, params=None, seed=0):
+    """Like :func:`make`, with a gripper the operator watches: ``gap_m(t)`` is the finger gap."""
+    mapper = MotionMapper.from_config(MappingConfig())
+    mapper.anchor(T_HOME, P_HAND0)
+    _, q0 = mapper.inverse(T_HOME)
+    plant = PerfectPlant(mapper, q0)
+    op = SimulatedOperator(
+        goals,
+        plant.observe,
+        mapper,
+        p_tracker_hand_start=P_HAND0,
+        q_tracker_hand_start=q0,
+        p_base_view=P_VIEW,
+        params=params,
+        seed=seed,
+        observe_gripper=gap_m,
+    )
+    return op, plant
+
+
+def test_a_grasp_seen_closed_on_nothing_is_tried_again_from_the_pre_grasp():
+    goals = pick_and_place_goals(pose([0.74, -0.07, 0.85]), np.array([0.5, 0.3, 0.95]), T_HOME, select=1)
+    closes = []
+
+    def gap_m(t):  # the first close misses (fingers shut), the second holds a 6.5 cm bottle
+        return 0.0 if len(closes) < 2 else 0.065
+
+    op, plant = make_with_gripper(goals, gap_m, seed=2)
+    t, last = 0.0, 0.0
+    while not op.done and t < 120.0:
+        s = op.read(t)
+        plant.feed(s)
+        if s.trigger == 1.0 and last < 1.0:
+            closes.append(t)
+        last = s.trigger
+        t += 0.01
+    kinds = [(e.kind, e.goal) for e in op.events]
+    assert op.done and kinds.count(("missed", 1)) == 1
+    assert len(closes) == 2
+    # After the miss the trigger is released and the pre-grasp (goal 0) is done again.
+    i = kinds.index(("missed", 1))
+    assert ("goal_done", 0) in kinds[i:] and "gave_up" not in [k for k, _ in kinds]
+
+
+def test_an_operator_who_keeps_missing_gives_up_after_max_regrasps():
+    goals = pick_and_place_goals(pose([0.74, -0.07, 0.85]), np.array([0.5, 0.3, 0.95]), T_HOME)
+    params = dataclasses.replace(OperatorParams(), max_regrasps=1)
+    op, plant = make_with_gripper(goals, lambda t: 0.0, params=params, seed=2)
+    run(op, plant, t_end=120.0)
+    kinds = [e.kind for e in op.events]
+    assert op.done and kinds.count("missed") == 1 and kinds.count("gave_up") == 1

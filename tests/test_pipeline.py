@@ -110,3 +110,22 @@ def test_summary_has_per_object_timeline_and_authority(one_pick):
     assert 0 < s["per_object"][0]["hand_path_m"] <= s["hand_path_m"]
     assert s["states_timeline"] == []  # direct control never leaves the initial state
     assert set(s["authority_trace"]["alpha"]) == {1.0}
+
+
+def test_a_placement_counts_whichever_pending_object_it_is():
+    """The operator gave up on #1 and placed #3: that is a placement (of bottle_3), and a
+    placed object is not counted twice."""
+    config = from_dict(RunConfig, {"scenario": "multi", "condition": "hmd", "max_duration_s": 1.0})
+    session = Session(config, seed=0)
+    try:
+        assert [t.name for t in session.tasks] == ["bottle_1", "bottle_3", "bottle_2"]
+        assert session._newly_placed([]) == []
+        T = session.scene.object_pose("bottle_3")
+        T[:3, 3] = [*session.scene.box.center_m[:2], session.scene.box.inner_min_m[2] + 0.01]
+        session.scene.set_object_pose("bottle_3", T)
+        session.scene.settle(1.0)
+        assert session._newly_placed([]) == ["bottle_3"]
+        assert session._newly_placed([(1.0, "bottle_3")]) == []
+        assert session._pending([(1.0, "bottle_3")]) == ["bottle_1", "bottle_2"]
+    finally:
+        session.close()

@@ -1,5 +1,7 @@
 """End-to-end shared control (SC): perception, grasp selection, assistance, robot grasp, hand-back."""
 
+import logging
+
 import numpy as np
 import pytest
 
@@ -103,3 +105,43 @@ def test_a_target_knocked_over_during_the_approach_loses_its_grasp():
     assert not session.controller.targets[1].feasible
     states = list(result.trajectory.column("state"))
     assert "grasping" not in states[160:]  # no automatic grasp of a fallen bottle
+
+
+def test_an_upright_bottle_pushed_aside_keeps_a_grasp_that_moved_with_it(caplog):
+    """Slide bottle #1 5 cm sideways, upright, while the operator approaches it: the grasp is
+    declared stale, then moved by exactly the bottle's displacement (the bottle is symmetric
+    about its axis) because the arm still reaches it, so the assistance stays available."""
+    caplog.set_level(logging.INFO, logger="sharedgrasp.pipeline")
+    config = from_dict(
+        RunConfig, {"scenario": "single", "condition": "sc", "repetitions": 1, "max_duration_s": 2.0}
+    )
+    session = Session(config, seed=0)
+    operator = session.device
+    shift = np.array([0.0, 0.05, 0.0])
+    before = session.controller.targets[1].T_base_grasp.copy()
+
+    class PushingOperator:
+        done = False
+
+        def read(self, t_s):
+            if 1.5 <= t_s < 1.51:
+                oid = session.tasks[0].name
+                T = session.scene.object_pose(oid)
+                T[:3, 3] += shift
+                session.scene.set_object_pose(oid, T)
+            return operator.read(t_s)
+
+        def close(self):
+            operator.close()
+
+    session.device = PushingOperator()
+    try:
+        session.run()
+    finally:
+        session.close()
+    assert "moved 5.0 cm" in caplog.text and "its grasp moved with it" in caplog.text
+    after = session.controller.targets[1]
+    assert after.feasible
+    np.testing.assert_allclose(after.T_base_grasp[:3, 3] - before[:3, 3], shift, atol=2e-3)
+    np.testing.assert_allclose(after.T_base_grasp[:3, :3], before[:3, :3], atol=1e-12)
+    assert np.allclose(session.arm.fk(after.q_grasp)[:3, 3], after.T_base_grasp[:3, 3], atol=1e-3)
