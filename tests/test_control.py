@@ -18,6 +18,7 @@ from sharedgrasp.control.shared_control import (
     ControlInput,
     ControllerConfig,
     ControlState,
+    GraspPhase,
     GraspTarget,
     RobotFeedback,
     SharedController,
@@ -336,3 +337,35 @@ def test_a_grasp_that_closes_on_nothing_returns_control():
         k += 1
     out = ctl2.update(ControlInput(k * DT, T), RobotFeedback(gripper_closed=True, gripper_opening_m=0.06))
     assert out.state == ControlState.GRASPING and out.phase.value == "lifting"
+
+
+def test_a_hand_turned_away_at_the_pre_grasp_does_not_go_in():
+    """The measured hand reaches p_g turned 0.6 rad about its binormal: the robot does not move in
+    (a finger would push the bottle) and hands control back after the reach timeout."""
+    T_g = grasp_pose()
+    pre = translate_along_approach(T_g, -0.12)
+    T_hand = make_pose(pre[:3, :3], pre[:3, 3] + [-0.05, 0, 0])
+    ctl = SharedController(SigmoidSlerpPolicy(), [GraspTarget(1, "bottle", T_g)])
+    turned = pre.copy()
+    turned[:3, :3] = pre[:3, :3] @ Rotation.from_rotvec([0.0, 0.0, 0.6]).as_matrix()
+    outs = []
+    for k in range(1000):
+        fb = RobotFeedback(T_base_ee=turned)
+        outs.append(ctl.update(ControlInput(k * DT, T_hand, select=1 if k == 0 else None), fb))
+        if outs[-1].state == ControlState.INITIAL and k > 0:
+            break
+    phases = {o.phase for o in outs}
+    assert GraspPhase.TO_PREGRASP in phases and GraspPhase.TO_GRASP not in phases
+    assert outs[-1].state == ControlState.INITIAL
+    assert any("cannot align with the pre-grasp" in e.text for o in outs for e in o.events)
+    # Aligned within the pre-grasp tolerance (0.2 rad here), it goes in.
+    ctl = SharedController(SigmoidSlerpPolicy(), [GraspTarget(1, "bottle", T_g)])
+    nearly = pre.copy()
+    nearly[:3, :3] = pre[:3, :3] @ Rotation.from_rotvec([0.0, 0.0, 0.2]).as_matrix()
+    phases = {
+        ctl.update(
+            ControlInput(k * DT, T_hand, select=1 if k == 0 else None), RobotFeedback(T_base_ee=nearly)
+        ).phase
+        for k in range(400)
+    }
+    assert GraspPhase.TO_GRASP in phases

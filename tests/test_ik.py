@@ -32,7 +32,8 @@ ROT_TOL_RAD = math.radians(0.5)
 N_TARGETS = 500
 # Measured with this file's seeds: 79.8 % of the uniform targets and 83.8 % of the
 # front-workspace targets converge from q_prefer (one seed, no restarts; other seeds gave
-# 77.4 % and 87.6 %). The failures are local minima against the joint limits: without limits
+# 77.4 % and 87.6 % before position priority, which took the front rate from 85.6 % to 83.8 %:
+# a step that falls back to position first can end nearer a limit). The failures are local minima against the joint limits: without limits
 # a DLS loop converges on 99 % but lands outside them on half. The floors leave a margin.
 FAR_SUCCESS_FLOOR = 0.72
 FRONT_SUCCESS_FLOOR = 0.80

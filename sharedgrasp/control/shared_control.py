@@ -7,8 +7,8 @@ States and transitions (D = distance from the operator's mapped hand to the pre-
 - ``assistance``: the command is the policy's blend of hand and pre-grasp (eq. 11-13).
   -> ``initial`` when D >= 0.3 m (alpha is 1 there, so nothing jumps) or on the abort button;
   -> ``grasping`` when D < 0.12 m or the trigger is pressed.
-- ``grasping``: the robot interpolates from the current command to p_g, then to the grasp
-  p'_g, closes the gripper and lifts. The operator can still abort (button, or pulling the hand
+- ``grasping``: the robot interpolates from the current command to p_g, then (once the measured
+  hand is aligned there) to the grasp p'_g, closes the gripper and lifts. The operator can still abort (button, or pulling the hand
   more than 0.3 m from p_g); the robot never fights the operator.
 - ``post_grasping``: the operator drives again, the motion mapping re-anchored at the current
   end-effector pose so the command does not jump; releasing the trigger opens the gripper,
@@ -87,6 +87,11 @@ class ControllerConfig:
     reach_tolerance_m: float = 0.01
     reach_tolerance_rad: float = 0.1
     reach_timeout_s: float = 2.0
+    # Before going in from the pre-grasp the hand must be aligned this well; looser than at the
+    # grasp (the 9 cm opening round a 6-6.5 cm bottle leaves 1.2 cm a side, and the hand still
+    # corrects on the way in), but a hand turned further pushes the bottle with a finger.
+    pregrasp_tolerance_m: float = 0.02
+    pregrasp_tolerance_rad: float = 0.3
 
     def segment_duration_s(self, T_start: np.ndarray, T_goal: np.ndarray) -> float:
         """Duration of an automatic segment between two poses [s] at the configured speeds."""
@@ -380,13 +385,14 @@ class SharedController:
             self._segment = self._segment_to(T_cmd, self._pregrasp(), inp.t_s)
         return self._out(T_cmd, False, alpha, distance)
 
-    def _reached(self, fb: RobotFeedback, T_goal: np.ndarray) -> bool:
+    def _reached(self, fb: RobotFeedback, T_goal: np.ndarray, tol_m=None, tol_rad=None) -> bool:
+        """Whether the measured hand is at ``T_goal`` (the reach tolerances unless given)."""
         if fb.T_base_ee is None:
             return True
         c = self.config
         return bool(
-            np.linalg.norm(fb.T_base_ee[:3, 3] - T_goal[:3, 3]) <= c.reach_tolerance_m
-            and rotation_angle(fb.T_base_ee[:3, :3], T_goal[:3, :3]) <= c.reach_tolerance_rad
+            np.linalg.norm(fb.T_base_ee[:3, 3] - T_goal[:3, 3]) <= (tol_m or c.reach_tolerance_m)
+            and rotation_angle(fb.T_base_ee[:3, :3], T_goal[:3, :3]) <= (tol_rad or c.reach_tolerance_rad)
         )
 
     def _abort_to_initial(self, inp) -> ControlOutput:
@@ -436,8 +442,18 @@ class SharedController:
         T_cmd, finished = self._segment.at(inp.t_s)
         if finished:
             if self._phase == GraspPhase.TO_PREGRASP:
-                self._phase = GraspPhase.TO_GRASP
-                self._segment = self._segment_to(T_cmd, self._grasp(), inp.t_s)
+                # Go in only with the hand aligned: a gripper turned away from the grasp would
+                # push the object along with a finger instead of closing round it.
+                if self._reached(fb, T_cmd, c.pregrasp_tolerance_m, c.pregrasp_tolerance_rad):
+                    self._phase = GraspPhase.TO_GRASP
+                    self._segment = self._segment_to(T_cmd, self._grasp(), inp.t_s)
+                elif inp.t_s - self._segment.t0_s - self._segment.duration_s > c.reach_timeout_s:
+                    self._emit(
+                        inp.t_s,
+                        "the arm cannot align with the pre-grasp pose: grasp abandoned",
+                        ControlState.INITIAL,
+                    )
+                    return self._abort_to_initial(inp)
             elif self._phase == GraspPhase.TO_GRASP:
                 if self._reached(fb, T_cmd):
                     self._emit(inp.t_s, "at the grasp pose; closing")
