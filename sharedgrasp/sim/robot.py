@@ -11,6 +11,7 @@ an object to the hand.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,6 +44,8 @@ FINGER_SPINNING_FRICTION = 0.01  # torsional friction moment arm [m], about a pa
 def pose_matrix(position: np.ndarray, quaternion_xyzw: np.ndarray) -> np.ndarray:
     """4x4 homogeneous transform from a position [m] and a quaternion (x, y, z, w)."""
     x, y, z, w = quaternion_xyzw
+    n = math.sqrt(x * x + y * y + z * z + w * w)  # pybullet's single-precision quaternions
+    x, y, z, w = x / n, y / n, z / n, w / n
     T = np.eye(4)
     T[:3, :3] = [
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

@@ -467,6 +467,12 @@ def pick_and_place_goals(
 # --- building blocks -------------------------------------------------------------------------
 
 
+def _nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest a nearly orthonormal matrix (polar decomposition by SVD)."""
+    U, _, Vt = np.linalg.svd(R)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
 def fitts_duration_s(distance: float, width: float, throughput_bit_s: float) -> float:
     """Movement time ``log2(D / W + 1) / TP`` [s] (ISO 9241-9 throughput form, no intercept)."""
     return math.log2(distance / width + 1.0) / throughput_bit_s
@@ -993,7 +999,7 @@ class SimulatedOperator:
         T_cmd = self._mapper.map(p_hand, q_hand)
         T_target = np.eye(4)
         T_target[:3, 3] = T_cmd[:3, 3] + e_pos
-        T_target[:3, :3] = R_err @ T_cmd[:3, :3]
+        T_target[:3, :3] = _nearest_rotation(R_err @ T_cmd[:3, :3])  # products of seen poses drift
         p_goal, q_goal = self._mapper.inverse(T_target)
         delta = p_goal - p_hand
         dist = float(np.linalg.norm(delta))
@@ -1165,8 +1171,7 @@ class SimulatedOperator:
         T_seen = self._perceive(t)
         T = np.eye(4)
         R = drop.T_base_ee[:3, :3] @ before.T_base_ee[:3, :3].T @ T_seen[:3, :3]
-        U, _, Vt = np.linalg.svd(R)  # the nearest rotation: the observed pose's rounding adds up
-        T[:3, :3] = U @ Vt
+        T[:3, :3] = _nearest_rotation(R)  # the observed pose's rounding adds up
         T[:3, 3] = T_seen[:3, 3] + drop.T_base_ee[:3, 3] - before.T_base_ee[:3, 3]
         return dataclasses.replace(drop, T_base_ee=T, select=None, label=f"{drop.label} (robot's grasp)")
 
