@@ -17,7 +17,7 @@ import numpy as np
 from sharedgrasp.control.poses import (
     interpolate_pose,
     minimum_jerk_fraction,
-    rotation_angle,
+    poses_within,
     translate_along_approach,
 )
 from sharedgrasp.control.shared_control import ControllerConfig, GraspTarget
@@ -155,11 +155,7 @@ class GraspPlanner:
         q = np.asarray(q_seed, dtype=float).copy()
 
         def within(q: np.ndarray, T: np.ndarray) -> bool:
-            T_q = self.arm.fk(q)
-            return bool(
-                np.linalg.norm(T_q[:3, 3] - T[:3, 3]) <= c.reach_tolerance_m
-                and rotation_angle(T_q[:3, :3], T[:3, :3]) <= c.reach_tolerance_rad
-            )
+            return poses_within(self.arm.fk(q), T, c.reach_tolerance_m, c.reach_tolerance_rad)
 
         self.tracker.set_preferred_posture(q_posture)
         try:

@@ -54,11 +54,13 @@ class PerfectPlant:
             self.T = self.mapper.map(sample.p_tracker_controller, sample.q_tracker_controller)
 
 
-def make(goals, *, params=None, seed=0, display="stereo"):
+def make(goals, *, params=None, seed=0, display="stereo", plant_cls=None, observe_gripper=None):
+    """An operator on a plant (``PerfectPlant`` unless given); ``observe_gripper(t)`` is the
+    finger gap it sees, if any."""
     mapper = MotionMapper.from_config(MappingConfig())
     mapper.anchor(T_HOME, P_HAND0)
     _, q0 = mapper.inverse(T_HOME)
-    plant = PerfectPlant(mapper, q0)
+    plant = (plant_cls or PerfectPlant)(mapper, q0)
     op = SimulatedOperator(
         goals,
         plant.observe,
@@ -69,6 +71,7 @@ def make(goals, *, params=None, seed=0, display="stereo"):
         display=display,
         params=params,
         seed=seed,
+        observe_gripper=observe_gripper,
     )
     return op, plant
 
@@ -383,8 +386,7 @@ class FrozenWristPlant(PerfectPlant):
 
 def test_an_orientation_the_robot_does_not_follow_is_accepted_not_wound_up():
     goal = Goal(pose([0.7, -0.05, 0.85], Rotation.from_rotvec([0.0, 0.0, 0.8])))
-    op, plant = make([goal], seed=5)
-    plant.__class__ = FrozenWristPlant
+    op, plant = make([goal], seed=5, plant_cls=FrozenWristPlant)
     samples = run(op, plant, t_end=60.0)
     kinds = [e.kind for e in op.events]
     assert op.done and "gave_up" not in kinds
@@ -402,26 +404,6 @@ def test_an_orientation_the_robot_does_not_follow_is_accepted_not_wound_up():
     assert np.linalg.norm(plant.T[:3, 3] - goal.T_base_ee[:3, 3]) < goal.tol_pos_m + 5e-3
 
 
-def make_with_gripper(goals, gap_m, *, params=None, seed=0):
-    """Like :func:`make`, with a gripper the operator watches: ``gap_m(t)`` is the finger gap."""
-    mapper = MotionMapper.from_config(MappingConfig())
-    mapper.anchor(T_HOME, P_HAND0)
-    _, q0 = mapper.inverse(T_HOME)
-    plant = PerfectPlant(mapper, q0)
-    op = SimulatedOperator(
-        goals,
-        plant.observe,
-        mapper,
-        p_tracker_hand_start=P_HAND0,
-        q_tracker_hand_start=q0,
-        p_base_view=P_VIEW,
-        params=params,
-        seed=seed,
-        observe_gripper=gap_m,
-    )
-    return op, plant
-
-
 def test_a_grasp_seen_closed_on_nothing_is_tried_again_from_the_pre_grasp():
     goals = pick_and_place_goals(pose([0.74, -0.07, 0.85]), np.array([0.5, 0.3, 0.95]), T_HOME, select=1)
     closes = []
@@ -429,7 +411,7 @@ def test_a_grasp_seen_closed_on_nothing_is_tried_again_from_the_pre_grasp():
     def gap_m(t):  # the first close misses (fingers shut), the second holds a 6.5 cm bottle
         return 0.0 if len(closes) < 2 else 0.065
 
-    op, plant = make_with_gripper(goals, gap_m, seed=2)
+    op, plant = make(goals, seed=2, observe_gripper=gap_m)
     t, last = 0.0, 0.0
     while not op.done and t < 120.0:
         s = op.read(t)
@@ -449,7 +431,7 @@ def test_a_grasp_seen_closed_on_nothing_is_tried_again_from_the_pre_grasp():
 def test_an_operator_who_keeps_missing_gives_up_after_max_regrasps():
     goals = pick_and_place_goals(pose([0.74, -0.07, 0.85]), np.array([0.5, 0.3, 0.95]), T_HOME)
     params = dataclasses.replace(OperatorParams(), max_regrasps=1)
-    op, plant = make_with_gripper(goals, lambda t: 0.0, params=params, seed=2)
+    op, plant = make(goals, params=params, seed=2, observe_gripper=lambda t: 0.0)
     run(op, plant, t_end=120.0)
     kinds = [e.kind for e in op.events]
     assert op.done and kinds.count("missed") == 1 and kinds.count("gave_up") == 1

@@ -64,6 +64,14 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+def poses_within(T_a: np.ndarray, T_b: np.ndarray, tol_m: float, tol_rad: float) -> bool:
+    """Whether two poses agree within ``tol_m`` [m] in position and ``tol_rad`` [rad] in rotation."""
+    return bool(
+        np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) <= tol_m
+        and rotation_angle(T_a[:3, :3], T_b[:3, :3]) <= tol_rad
+    )
+
+
 def slerp_rotation(R_a: np.ndarray, R_b: np.ndarray, s: float) -> np.ndarray:
     """Spherical linear interpolation from ``R_a`` (s = 0) to ``R_b`` (s = 1)."""
     s = float(np.clip(s, 0.0, 1.0))

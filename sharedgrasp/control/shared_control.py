@@ -37,6 +37,7 @@ from sharedgrasp.control.poses import (
     check_pose,
     interpolate_pose,
     minimum_jerk_fraction,
+    poses_within,
     rotation_angle,
     translate_along_approach,
 )
@@ -390,10 +391,9 @@ class SharedController:
         if fb.T_base_ee is None:
             return True
         c = self.config
-        return bool(
-            np.linalg.norm(fb.T_base_ee[:3, 3] - T_goal[:3, 3]) <= (tol_m or c.reach_tolerance_m)
-            and rotation_angle(fb.T_base_ee[:3, :3], T_goal[:3, :3]) <= (tol_rad or c.reach_tolerance_rad)
-        )
+        tol_m = c.reach_tolerance_m if tol_m is None else tol_m
+        tol_rad = c.reach_tolerance_rad if tol_rad is None else tol_rad
+        return poses_within(fb.T_base_ee, T_goal, tol_m, tol_rad)
 
     def _abort_to_initial(self, inp) -> ControlOutput:
         self._disengaged = True
