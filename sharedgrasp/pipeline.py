@@ -269,6 +269,7 @@ class Session:
         # Which scene object each planned target is, for monitoring during the run: the number
         # shown nearest to where the object stood (the same rule the operator reads it by).
         self._planned_xy = {oid: self.scene.object_pose(oid)[:2, 3].copy() for oid in self.scene.objects}
+        self._first_xy = {oid: xy.copy() for oid, xy in self._planned_xy.items()}
         self._object_of_target: dict[int, str] = {}
         self._reperceptions: list[dict] = []  # every fresh look at a moved object, for the summary
         if self.plan is not None:
@@ -450,13 +451,32 @@ class Session:
         self._reperceptions.append(record)
         log.info("%s looked at again in %.0f ms: %s", object_id, record["wall_ms"], record["outcome"])
 
-    def _guarded(self, q_next: np.ndarray) -> np.ndarray:
-        """The IK's next command, its step kept out of collision by the guard (the selected target,
-        which the hand goes round and carries, excepted)."""
+    def _put_back(self, object_id: str) -> None:
+        """The object stands where it was first perceived again: its target, its obstacle in the
+        collision world (taken out when it was carried into the box) and its monitored place are
+        those of the first look. Without the obstacle the robot's motions and the guard did not
+        know of the bottle put back (measured: experiment 1's fourth pick pushed it over)."""
+        number = next((n for n, oid in self._object_of_target.items() if oid == object_id), None)
+        if self.plan is None or number is None:
+            return
+        first = next(o for o in self.plan.objects if o.target.number == number)
+        self._planned_xy[object_id] = self._first_xy[object_id].copy()
+        if self.controller.targets[number] is not first.target:
+            self.controller.replace_target(first.target)
+        if self.motion is not None and first.obstacle is not None:
+            self.motion.world.replace_obstacle(first.obstacle)
+
+    def _guarded(self, q_next: np.ndarray, state: str) -> np.ndarray:
+        """The IK's next command, its step kept out of collision by the guard. The selected target
+        is excepted (the operator's own grasp goes round it and the hand carries it) but not under
+        assistance, where the blend moves the hand: it turns the gripper toward the pre-grasp
+        beside the target, and unguarded a finger swept into it (measured: a bottle pushed 1.5 cm
+        during assistance, then 3 cm, its grasp lost and the bottle knocked over)."""
         if self.guard is None:
             return q_next
         selected = self.controller.selected
-        self.guard.ignore(selected.obstacle if selected is not None else "")
+        excepted = selected is not None and state != "assistance"
+        self.guard.ignore(selected.obstacle if excepted else "")
         result = self.guard.filter(self.q_cmd, q_next - self.q_cmd, self.dt_s, self.ik.step_bound(self.dt_s))
         stats = self._guard_stats
         stats["ticks_constrained"] += int(result.constrained_pairs > 0)
@@ -612,7 +632,7 @@ class Session:
                 if q_switch is not None:
                     self.q_cmd = q_switch
                 else:
-                    self.q_cmd = self._guarded(self.ik.step(self.q_cmd, T_ik, self.dt_s))
+                    self.q_cmd = self._guarded(self.ik.step(self.q_cmd, T_ik, self.dt_s), out.state.value)
             self.robot.command_arm(self.q_cmd)
             if out.gripper_close != self.robot.gripper.is_closing:
                 self.robot.gripper.close() if out.gripper_close else self.robot.gripper.open()
@@ -632,6 +652,7 @@ class Session:
                     # The experimenter puts the bottle back for the next repetition (experiment 1).
                     self.scene.set_object_pose(object_id, home_poses[object_id])
                     released_at[object_id] = t_s  # put back: a new rest pose
+                    self._put_back(object_id)
             if progress is not None:
                 progress(t_s, len(placements), len(self.tasks))
             for object_id, track in object_poses.items():
@@ -665,7 +686,8 @@ class Session:
         if held is not None:
             released_at[held] = t_s  # falling into the box after the release is not a disturbance
         handled = {name for name, t in released_at.items() if t_s - t < SETTLE_AFTER_OPERATOR_S}
-        handled |= {name for _, name in placements}
+        # Placed for good (an object picked again, experiment 1's, is watched again once put back).
+        handled |= {name for _, name in placements} - set(self._pending(placements))
         if held is not None:
             handled.add(held)
         robot = out.state.value == "grasping" or (out.state.value == "assistance" and out.alpha < 0.5)

@@ -34,22 +34,37 @@ class HoldingPlant:
     released, the object drops to the box floor and rests there. Its speed is its mean over
     0.1 s (a real arm does not pass on the tracker's sample-to-sample noise)."""
 
-    def __init__(self, mapper: MotionMapper, q_hand0: np.ndarray, ledge_z_m: float = -np.inf):
+    def __init__(
+        self,
+        mapper: MotionMapper,
+        q_hand0: np.ndarray,
+        ledge_z_m: float = -np.inf,
+        box_xy_m: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
         self.mapper = mapper
         self.ledge_z_m = ledge_z_m  # the held object cannot go below this (it rests on a rim)
+        self.box_xy_m = box_xy_m  # (lo, hi) of the box's inside in x-y; None: everywhere
         self.T = mapper.map(P_HAND0, q_hand0)
         self.held = False
         self.p_object = self.T[:3, 3] - [0.0, 0.0, GRASP_ABOVE_BOTTOM_M]  # bottom centre
         self.v_object = np.zeros(3)
         self._history = [self.p_object.copy()] * 10
         self.release: tuple[float, float, float] | None = None  # (t, true gap, object speed)
+        self.released_over_box: bool | None = None
         self.z_after_release: list[float] = []
 
     def observe(self, t_s: float) -> np.ndarray:
         return self.T
 
     def place(self, t_s: float) -> PlaceView:
-        return PlaceView(float(self.p_object[2] - FLOOR_Z_M), float(np.linalg.norm(self.v_object)))
+        to_centre = None
+        if self.box_xy_m is not None and not self.over_box():
+            to_centre = (self.box_xy_m[0] + self.box_xy_m[1]) / 2 - self.p_object[:2]
+        return PlaceView(float(self.p_object[2] - FLOOR_Z_M), float(np.linalg.norm(self.v_object)), to_centre)
+
+    def over_box(self) -> bool:
+        lo, hi = self.box_xy_m if self.box_xy_m is not None else (-np.inf, np.inf)
+        return bool(np.all(self.p_object[:2] >= lo) and np.all(self.p_object[:2] <= hi))
 
     def feed(self, sample) -> None:
         if sample.tracking_valid:
@@ -63,6 +78,7 @@ class HoldingPlant:
                 float(self.p_object[2] - FLOOR_Z_M),
                 float(np.linalg.norm(self.v_object)),
             )
+            self.released_over_box = self.over_box()
         if self.held:
             self.p_object = self.T[:3, 3] - [0.0, 0.0, GRASP_ABOVE_BOTTOM_M]
             self.p_object[2] = max(self.p_object[2], self.ledge_z_m)  # it slips in the fingers
@@ -73,11 +89,11 @@ class HoldingPlant:
         self.v_object = (self._history[-1] - self._history[0]) * RATE_HZ / (len(self._history) - 1)
 
 
-def run(seed, *, display="stereo", params=None, place=True, t_end=30.0, ledge_z_m=-np.inf):
+def run(seed, *, display="stereo", params=None, place=True, t_end=30.0, ledge_z_m=-np.inf, box_xy_m=None):
     mapper = MotionMapper.from_config(MappingConfig())
     mapper.anchor(T_HOME, P_HAND0)
     _, q0 = mapper.inverse(T_HOME)
-    plant = HoldingPlant(mapper, q0, ledge_z_m)
+    plant = HoldingPlant(mapper, q0, ledge_z_m, box_xy_m)
     goals = [
         Goal(T_HOME, gripper="close", dwell_s=0.5, label="hold"),
         Goal(T_DROP, gripper="open", dwell_s=0.5, label="over box"),
@@ -168,6 +184,29 @@ def test_an_object_resting_on_something_is_let_go_once_it_is_seen_not_to_descend
     assert plant.release is not None and op.done
 
 
+# The box's inside 10 cm beside the release goal: held there, the object hangs over a wall.
+BOX_BESIDE_XY_M = (np.array([0.42, 0.40]), np.array([0.58, 0.56]))
+
+
+def test_an_object_seen_outside_the_box_is_not_let_go_there_but_moved_over_it():
+    op, plant = run(2, box_xy_m=BOX_BESIDE_XY_M, t_end=60.0)
+    kinds = [e.kind for e in op.events]
+    assert "re-aim" in kinds and kinds.index("re-aim") < kinds.index("placed")
+    assert plant.released_over_box is True and op.done
+    # Without re-aiming (a negative control) it is let go beside the box.
+    op0, plant0 = run(2, box_xy_m=BOX_BESIDE_XY_M, params=OperatorParams(max_place_reaims=0), t_end=60.0)
+    assert "re-aim" not in [e.kind for e in op0.events]
+    assert plant0.released_over_box is False
+
+
+def test_re_aiming_is_bounded():
+    """A box of no width, which the object is never over: let go after the retries."""
+    point = (np.array([0.5, 0.45]), np.array([0.5, 0.45]))
+    op, plant = run(1, box_xy_m=point, params=OperatorParams(max_place_reaims=2), t_end=120.0)
+    assert [e.kind for e in op.events].count("re-aim") == 2
+    assert plant.release is not None
+
+
 def test_placing_leaves_every_earlier_draw_unchanged():
     """Everything up to the lowering is the same trajectory with and without the place view."""
     a, _ = run(3, place=True)
@@ -183,6 +222,9 @@ def test_place_view_is_validated():
         PlaceView(0.01, -1.0)
     with pytest.raises(InputError, match="gap_m"):
         PlaceView(math.nan, 0.0)
+    with pytest.raises(InputError, match="to_box_centre_m"):
+        PlaceView(0.01, 0.0, np.array([0.1, math.nan]))
+    assert PlaceView(0.01, 0.0).over_box and not PlaceView(0.01, 0.0, [0.1, 0.0]).over_box
 
 
 def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_object_below():
@@ -211,3 +253,35 @@ def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_objec
         assert view.gap_m == pytest.approx(0.02, abs=1e-6)
         # Nothing within reach of an end-effector far away.
         assert place_view_in_scene(scene, p_ee + [0.0, 0.0, 1.0]) is None
+        assert view.over_box
+        # Over a wall: the view shows the way to the middle of the box.
+        T[:3, 3] = [centre[0], box.inner_min_m[1] - 0.01, box.inner_max_m[2] + 0.05]
+        scene.set_object_pose(a, T)
+        view = place_view_in_scene(scene, scene.object_centroid(a))
+        assert not view.over_box
+        assert view.to_box_centre_m == pytest.approx(centre[:2] - scene.object_centroid(a)[:2], abs=0.01)
+
+
+def test_an_object_rests_in_the_box_lying_on_top_of_others_not_far_above_or_beside_it():
+    with World() as world:
+        scene = Scene.build(world, "multi")
+        a = next(iter(scene.objects))
+        box, profile = scene.box, scene.objects[a].spec.profile
+        # Lying across the box on the others: its centroid above the rim.
+        R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+        T = np.eye(4)
+        T[:3, :3] = R
+        centre = box.center_m
+        T[:3, 3] = [centre[0] - profile.height_m / 2, centre[1], box.inner_max_m[2] + 0.02]
+        scene.set_object_pose(a, T)
+        assert scene.object_centroid(a)[2] > box.inner_max_m[2]
+        assert scene.in_box(a)
+        # Far above the rim it is not in the box (still carried there).
+        T[2, 3] += 0.3
+        scene.set_object_pose(a, T)
+        assert not scene.in_box(a)
+        # Beside the box, on the table: not in it.
+        T_out = np.eye(4)
+        T_out[:3, 3] = [centre[0], box.inner_min_m[1] - 0.2, scene.table.top_height_m]
+        scene.set_object_pose(a, T_out)
+        assert not scene.in_box(a)

@@ -341,8 +341,11 @@ class Box:
         c = (self.inner_min_m + self.inner_max_m) / 2
         return np.array([c[0], c[1], self.inner_min_m[2]])
 
-    def contains(self, p_base: np.ndarray) -> bool:
-        return bool(np.all(p_base >= self.inner_min_m) and np.all(p_base <= self.inner_max_m))
+    def contains(self, p_base: np.ndarray, above_rim_m: float = 0.0) -> bool:
+        """Whether ``p_base`` lies between the walls, above the floor and at most ``above_rim_m``
+        over the rim (an object lying on others in a full box pokes out of it)."""
+        hi = self.inner_max_m + np.array([0.0, 0.0, above_rim_m])
+        return bool(np.all(p_base >= self.inner_min_m) and np.all(p_base <= hi))
 
 
 class Scene:
@@ -555,10 +558,16 @@ class Scene:
         p.resetBaseVelocity(obj.body_id, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
 
     def in_box(self, object_id: str, max_speed_mps: float = 0.05) -> bool:
-        """True when the object's centroid is inside the box walls and it has come (nearly) to rest."""
+        """True when the object rests in the box: its centroid between the walls, above the floor
+        and below the rim by more than half its size (lying on the objects of a full box it may
+        stick out), nearly still, and not touching the robot (not held, not lying on the gripper)."""
+        obj = self._object(object_id)
+        profile = obj.model.profile
+        half_size_m = 0.5 * max(profile.height_m, 2.0 * profile.radius_m)
         return (
-            self.box.contains(self.object_centroid(object_id))
+            self.box.contains(self.object_centroid(object_id), above_rim_m=half_size_m)
             and self.object_speed(object_id) <= max_speed_mps
+            and not p.getContactPoints(obj.body_id, self.robot.body_id, physicsClientId=self.client)
         )
 
     def body_ids(self) -> dict[str, int]:

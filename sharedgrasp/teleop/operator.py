@@ -223,6 +223,7 @@ class SimulatedOperator(SharedControlResponse):
         self._place_step: str | None = None  # None, "lowering", "released", "retreat"
         self._T_over_box: np.ndarray | None = None  # where the lowering started
         self._lowered: tuple[float, float] | None = None  # last lowering: gap seen, drop asked [m]
+        self._reaims = 0  # times this release was aimed again (the object seen outside the box)
         self.events: list[OperatorEvent] = []
         # behaviour state
         self._goal_i = 0
@@ -335,6 +336,7 @@ class SimulatedOperator(SharedControlResponse):
     def _start_goal(self, t: float) -> None:
         self._goal_override = None
         self._place_step = None
+        self._reaims = 0
         if self._goal_i >= len(self.goals):
             self._phase = "done"
             self._log(t, "done")
@@ -471,6 +473,9 @@ class SimulatedOperator(SharedControlResponse):
         prm = self.params
         view = self._place_obs.seen(t)
         gap_m = math.nan if view is None else self.perception.gap_m(self._seen(t)[:3, 3], view.gap_m)
+        if view is not None and not view.over_box and self._reaims < prm.max_place_reaims:
+            self._reaim(t, goal, view)
+            return
         reason = None
         if view is None:
             reason = "object not seen"
@@ -496,6 +501,21 @@ class SimulatedOperator(SharedControlResponse):
             "submovement",
             f"{self._n_sub}: lower {np.linalg.norm(seg.p1 - seg.p0):.4f} m in {seg.duration:.3f} s",
         )
+
+    def _reaim(self, t: float, goal: Goal, view: PlaceView) -> None:
+        """The held object is seen hanging outside the box (over a wall, e.g. pushed aside by
+        what is already in the box): a person does not let go there. The hand goes back up to
+        where the lowering began, moved over the middle of the box, and lowers again."""
+        assert self._T_over_box is not None and view.to_box_centre_m is not None
+        self._reaims += 1
+        T_over_box = self._T_over_box.copy()
+        T_over_box[:2, 3] += view.to_box_centre_m
+        self._goal_override = dataclasses.replace(goal, T_base_ee=T_over_box)
+        self._place_step, self._lowered, self._n_sub, self._unfollowed = None, None, 0, [0, 0]
+        self._log(
+            t, "re-aim", f"object outside the box: {np.linalg.norm(view.to_box_centre_m):.3f} m to its middle"
+        )
+        self._phase, self._t_phase = "plan", t + self._uniform(self.params.reaction_time_s)
 
     def _release_when_still(self, t: float, goal: Goal) -> None:
         """Open once the held object is seen still (or after ``settle_timeout_s``)."""

@@ -198,6 +198,12 @@ class OperatorParams:
       for the 6 cm bottle, c about 7.5 cm; 6.5 mm for the 6.5 cm one), so a release from lower
       than that cannot tip it even if all the energy of the fall went into rotation, and no
       bounce can leave a box whose walls are 11 cm high.
+    - ``max_place_reaims``: an operator who sees the held object hanging outside the box (over
+      a wall, pushed aside by what is already in it) does not let go there: it lifts the hand
+      back, moves it over the middle of the box and lowers again, up to 2 times before it lets
+      go anyway. Not a measured value: a person does not release an object where it will fall
+      outside the container (the task's instruction); 2 bounds the retries like
+      ``max_regrasps``.
 
     Tremor
     - ``tremor_rms_m``: 0.1 mm RMS in 3-D, band ``tremor_band_hz`` 8-12 Hz. Lakie et al., J
@@ -246,6 +252,7 @@ class OperatorParams:
     missed_grasp_gap_m: float = 0.01
     max_regrasps: int = 3
     release_gap_m: float = 0.005
+    max_place_reaims: int = 2
     assistance_adaptation_picks: int = 0
     tremor_rms_m: float = 1e-4
     tremor_band_hz: tuple[float, float] = (8.0, 12.0)
@@ -283,6 +290,8 @@ class OperatorParams:
                 "assistance_adaptation_picks must be an integer >= 0 (0: no adaptation), "
                 f"got {self.assistance_adaptation_picks!r}"
             )
+        if self.max_place_reaims < 0:
+            raise ConfigError(f"max_place_reaims must be >= 0, got {self.max_place_reaims}")
         if not 0.0 < self.release_gap_m <= 0.05:
             raise ConfigError(f"release_gap_m must be in (0, 0.05] m, got {self.release_gap_m}")
         if self.max_regrasps < 0:

@@ -34,16 +34,33 @@ class PlaceView:
         presses into it.
     speed_m_s : float
         Speed of the held object [m/s].
+    to_box_centre_m : (2,) array or None
+        Horizontal offset from the held object's centre to the middle of the box [m] (base x, y),
+        when the object is not over the box's inside (hanging over a wall or beside the box);
+        None when it is over the inside.
     """
 
     gap_m: float
     speed_m_s: float
+    to_box_centre_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gap_m) and math.isfinite(self.speed_m_s) and self.speed_m_s >= 0):
             raise InputError(
                 f"PlaceView needs a finite gap_m and a finite speed_m_s >= 0, got {self.gap_m!r}, {self.speed_m_s!r}"
             )
+        if self.to_box_centre_m is not None:
+            offset = np.asarray(self.to_box_centre_m, dtype=float)
+            if offset.shape != (2,) or not np.all(np.isfinite(offset)):
+                raise InputError(
+                    f"PlaceView.to_box_centre_m must be None or a finite (2,) offset [m], got {self.to_box_centre_m!r}"
+                )
+            object.__setattr__(self, "to_box_centre_m", offset)
+
+    @property
+    def over_box(self) -> bool:
+        """Whether the held object is over the inside of the box."""
+        return self.to_box_centre_m is None
 
 
 def _aabb(body_id: int, client: int) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +74,8 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
     The held object is the one whose centroid is nearest the end-effector position
     ``p_base_ee`` (within :data:`MAX_HOLD_DISTANCE_M`); None when there is none. The surface
     under it is the highest of: the box floor (the table top outside the box footprint) and
-    the top of every other object whose bounding box overlaps the held one's in x-y.
+    the top of every other object whose bounding box overlaps the held one's in x-y. Outside
+    the box's inside the view also shows which way the middle of the box is.
     """
     p_ee = np.asarray(p_base_ee, dtype=float)
     if p_ee.shape != (3,) or not np.all(np.isfinite(p_ee)):
@@ -82,7 +100,8 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
         o_top_z = _height_span_m(scene, oid)[1]
         if overlaps and o_top_z <= bottom_z + 0.02:  # under the held object, not beside it
             support_z = max(support_z, o_top_z)
-    return PlaceView(bottom_z - support_z, scene.object_speed(held))
+    to_centre = None if over_box else (box.inner_min_m[:2] + box.inner_max_m[:2]) / 2 - centre_xy
+    return PlaceView(bottom_z - support_z, scene.object_speed(held), to_centre)
 
 
 def _height_span_m(scene, object_id: str) -> tuple[float, float]:
