@@ -163,3 +163,49 @@ def test_an_upright_bottle_pushed_aside_is_looked_at_again_and_keeps_a_grasp(cap
     assert np.linalg.norm(after.T_base_grasp[:2, 3] - p_axis) < 0.01  # on the bottle where it stands
     assert np.linalg.norm(after.T_base_grasp[:2, 3] - before[:2, 3]) > 0.03
     assert np.allclose(session.arm.fk(after.q_grasp)[:3, 3], after.T_base_grasp[:3, 3], atol=1e-3)
+
+
+def test_a_bottle_put_back_for_the_next_pick_is_back_in_the_robots_collision_world():
+    """Experiment 1: carried into the box the bottle leaves the collision world; put back by the
+    experimenter it must be there again, at its first perceived pose, with its first target."""
+    config = from_dict(RunConfig, {"scenario": "single", "condition": "sc", "max_duration_s": 1.0})
+    session = Session(config, seed=0)
+    try:
+        ((number, object_id),) = session._object_of_target.items()
+        first = next(o for o in session.plan.objects if o.target.number == number)
+        world = session.motion.world
+        assert first.obstacle.name in world.obstacles
+        world.remove_obstacle(first.obstacle.name)  # carried into the box
+        session.controller.invalidate_target(number, "knocked over")
+        session._planned_xy[object_id] = session._planned_xy[object_id] + 0.05
+        session._put_back(object_id)
+        assert world.obstacles[first.obstacle.name] is first.obstacle
+        assert session.controller.targets[number] is first.target and first.target.feasible
+        assert np.allclose(session._planned_xy[object_id], session.scene.object_pose(object_id)[:2, 3])
+    finally:
+        session.close()
+
+
+def test_a_bottle_picked_again_is_watched_for_disturbances_once_put_back():
+    """Placed once of five times, experiment 1's bottle is still watched: a push is reported."""
+    from types import SimpleNamespace
+
+    from sharedgrasp.measures import DisturbanceMonitor
+
+    config = from_dict(RunConfig, {"scenario": "single", "condition": "sc", "max_duration_s": 1.0})
+    session = Session(config, seed=0)
+    try:
+        object_id = session.tasks[0].name
+        placements = [(10.0, object_id)]
+        out = SimpleNamespace(state=SimpleNamespace(value="grasping"), alpha=0.0, gripper_close=False)
+        released_at = {object_id: 0.0}  # put back long ago
+        session._disturbances = DisturbanceMonitor()  # as a run starts it
+        session._monitor_disturbances(20.0, out, placements, released_at)
+        T = session.scene.object_pose(object_id)
+        T[0, 3] += 0.03
+        session.scene.set_object_pose(object_id, T)
+        session._monitor_disturbances(20.1, out, placements, released_at)
+        (event,) = session._disturbances.events
+        assert event["object"] == object_id and event["by"] == "robot" and event["moved_m"] > 0.025
+    finally:
+        session.close()
