@@ -513,28 +513,34 @@ class Session:
         if self.branch is not None:
             self.branch.reset()
 
+    def _held_in_hand(self) -> tuple[Obstacle, np.ndarray] | None:
+        """The selected object's obstacle and its pose in the end-effector frame, held as it was
+        grasped (``T_ee_object``), or None without an active grasp or an obstacle."""
+        selected, T_grasp = self.controller.selected, self.controller.T_base_active_grasp
+        if selected is None or T_grasp is None or self.motion is None:
+            return None
+        obstacle = self.motion.world.obstacles.get(selected.obstacle)
+        if obstacle is None:
+            return None
+        return obstacle, np.linalg.inv(T_grasp) @ obstacle.T_base_obstacle
+
     def _release_pose(self, T_base_ee: np.ndarray) -> np.ndarray | None:
         """Placing assistance: where to let go of the held object (None: not over the box)."""
-        selected, T_grasp = self.controller.selected, self.controller.T_base_active_grasp
-        obstacle = self.motion.world.obstacles.get(selected.obstacle) if selected is not None else None
-        if obstacle is None or T_grasp is None or not isinstance(obstacle.geometry, coal.Cylinder):
+        held = self._held_in_hand()
+        if held is None or not isinstance(held[0].geometry, coal.Cylinder):
             return None
-        T_ee_object = np.linalg.inv(T_grasp) @ obstacle.T_base_obstacle  # held as it was grasped
+        obstacle, T_ee_object = held
         geometry = obstacle.geometry
         return self._placer.release_pose(T_base_ee, T_ee_object, geometry.radius, 2.0 * geometry.halfLength)
 
     def _held_obstacle(self, out: ControlOutput) -> Obstacle | None:
         """The object in the gripper, as an obstacle where it is now (carried at the grasp it
         was taken with), or None."""
-        selected = self.controller.selected
-        T_grasp = self.controller.T_base_active_grasp
-        if out.state.value != "post_grasping" or selected is None or T_grasp is None:
+        held = self._held_in_hand() if out.state.value == "post_grasping" else None
+        if held is None:
             return None
-        obstacle = self.motion.world.obstacles.get(selected.obstacle)
-        if obstacle is None:
-            return None
-        T_now = self.arm.fk(self.q_cmd) @ np.linalg.inv(T_grasp) @ obstacle.T_base_obstacle
-        return dataclasses.replace(obstacle, T_base_obstacle=T_now)
+        obstacle, T_ee_object = held
+        return dataclasses.replace(obstacle, T_base_obstacle=self.arm.fk(self.q_cmd) @ T_ee_object)
 
     def _posture(self, out: ControlOutput) -> np.ndarray | None:
         """The IK's preferred posture: the default moved towards the controller's ``q_posture`` by
