@@ -74,6 +74,9 @@ REST_SPEED_M_S = 0.02  # an object moving slower than this has come to rest: it 
 # head camera (a look with the hand at a bottle it had just pushed saw too few of its points for
 # a grasp, three times in a row, and the bottle lost its assistance for the rest of the run).
 REPERCEIVE_HAND_CLEAR_M = 0.2
+PUT_BACK_CLEARANCE_M = (
+    0.03  # the experimenter puts a fallen bottle back once the robot is this clear of its place
+)
 SETTLE_AFTER_OPERATOR_S = 3.0  # after the operator's last goal, time for a released object to settle
 CONDITION_POLICY = {"sc": "sigmoid", "hmd": "direct", "lcd": "direct"}
 
@@ -272,6 +275,8 @@ class Session:
         self._first_xy = {oid: xy.copy() for oid, xy in self._planned_xy.items()}
         self._object_of_target: dict[int, str] = {}
         self._reperceptions: list[dict] = []  # every fresh look at a moved object, for the summary
+        self._failed_picks: list[dict] = []  # picks ended by a fall (experiment 1), for the summary
+        self._awaiting_put_back: set[str] = set()  # fallen objects the experimenter will stand up
         if self.plan is not None:
             for oid, xy in self._planned_xy.items():
                 number = self.plan.number_nearest(xy, max_distance_m=0.05)
@@ -451,6 +456,43 @@ class Session:
         self._reperceptions.append(record)
         log.info("%s looked at again in %.0f ms: %s", object_id, record["wall_ms"], record["outcome"])
 
+    def _put_back_fallen(self, t_s, out, placements, home_poses, released_at) -> None:
+        """Experiment 1 (an object picked again and again): a bottle that fell over or off the
+        table, once at rest, ends its pick as failed; the operator goes back home and the
+        experimenter stands the bottle back where it was once the robot is clear of that place.
+        One fall then costs one grasp, not the rest of the trial (measured before: an LCD
+        operator who knocked the bottle off the table at its second pick spent the remaining
+        270 s reaching for it)."""
+        for object_id in list(self._awaiting_put_back):
+            lying = self.scene.object_pose(object_id)
+            self.scene.set_object_pose(object_id, home_poses[object_id])
+            if self.scene.near_robot(object_id, PUT_BACK_CLEARANCE_M):
+                self.scene.set_object_pose(object_id, lying)  # the hand is still near its place
+                continue
+            self._awaiting_put_back.discard(object_id)
+            released_at[object_id] = t_s
+            self._put_back(object_id)
+        if out.state.value in ("grasping", "post_grasping"):
+            return  # the robot's motion under way ends first (its target is invalidated)
+        held = self._held_object(out)
+        for object_id in dict.fromkeys(self._pending(placements)):
+            if object_id == held or object_id in self._awaiting_put_back:
+                continue
+            if sum(t.name == object_id for t in self.tasks) < 2:
+                continue
+            tilt_deg = math.degrees(math.acos(np.clip(self.scene.object_axis(object_id)[2], -1.0, 1.0)))
+            off_table = self.scene.object_centroid(object_id)[2] < self.scene.table.top_height_m
+            at_rest = self.scene.object_speed(object_id) < REST_SPEED_M_S
+            if not ((tilt_deg > KNOCKED_OVER_TILT_DEG or off_table) and at_rest):
+                continue
+            how = "fell off the table" if off_table else f"knocked over (tilted {tilt_deg:.0f} deg)"
+            log.warning("t=%.2fs %s %s: this pick failed; the experimenter puts it back", t_s, object_id, how)
+            self._failed_picks.append({"t_s": round(t_s, 3), "object": object_id, "reason": how})
+            self._awaiting_put_back.add(object_id)
+            abandon = getattr(self.device, "abandon_pick", None)
+            if abandon is not None:
+                abandon(t_s)
+
     def _put_back(self, object_id: str) -> None:
         """The object stands where it was first perceived again: its target, its obstacle in the
         collision world (taken out when it was carried into the box) and its monitored place are
@@ -591,6 +633,7 @@ class Session:
         object_poses: dict[str, list] = {oid: [] for oid in self.scene.objects}
         home_poses = {oid: self.scene.object_pose(oid) for oid in self.scene.objects}
         self._disturbances = DisturbanceMonitor()
+        self._failed_picks, self._awaiting_put_back = [], set()
         released_at: dict[str, float] = {}
         t_s, t_done, t_operator_done = 0.0, math.nan, math.nan
         wall0 = time.perf_counter()
@@ -647,6 +690,8 @@ class Session:
             traj.append(self._row(t_s, sample, est, T_hand, out))
             selected = self.controller.selected
             recorder.maybe_capture(t_s, ViewOverlay(selected.number if selected else None, out.state.value))
+            if tick % 10 == 0:
+                self._put_back_fallen(t_s, out, placements, home_poses, released_at)
             if self.plan is not None and tick % 10 == 0:
                 self._check_knocked_over(t_s, out)
             if tick % 10 == 0:
@@ -760,6 +805,8 @@ class Session:
         pending = [t.name for t in self.tasks]
         for _, name in placements:
             pending.remove(name)
+        for pick in self._failed_picks:
+            pending.remove(pick["object"])
         return pending
 
     def _newly_placed(self, placements: list[tuple[float, str]]) -> list[str]:
@@ -823,6 +870,7 @@ class Session:
             "objects_placed": len(placements),
             "objects_total": len(self.tasks),
             "placements": [{"t_s": round(t, 6), "object": name} for t, name in placements],
+            "failed_picks": list(self._failed_picks),
             "seed": self.seed,
             "scenario": self.config.scenario,
             "condition": self.config.condition,

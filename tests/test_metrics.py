@@ -177,3 +177,15 @@ def test_the_paper_window_starts_each_grasp_at_its_pick_not_at_the_previous_plac
     assert multi["completion_time_paper_s"] == multi["completion_time_s"] == 7.0
     # Without selections the previous placement stands in for the pick start.
     assert pick_start_times_s([], [5.0, 9.0]) == [-math.inf, 5.0]
+    # A pick ended by the experimenter (its bottle fell) between the placements: the placed
+    # grasp's window starts at the pick after it.
+    failed = [
+        *events[:4],
+        {"source": "operator", "kind": "goal_start", "t_s": 5.8},  # pick 2 (fails)
+        {"source": "operator", "kind": "select", "t_s": 6.0},
+        {"source": "operator", "kind": "pick_abandoned", "t_s": 6.5},
+        {"source": "operator", "kind": "goal_start", "t_s": 6.6},  # home
+        {"source": "operator", "kind": "goal_start", "t_s": 7.0},  # pick 3 starts at home
+        {"source": "operator", "kind": "select", "t_s": 8.0},
+    ]
+    assert pick_start_times_s(failed, [5.0, 9.0]) == [0.0, 7.0]

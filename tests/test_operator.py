@@ -460,3 +460,40 @@ def test_every_literature_range_says_what_was_checked_in_which_source():
     # Every range not verified says what was searched and not found.
     for key, check in RANGE_CHECKS.items():
         assert check.verified or "not" in check.note, key
+
+
+def test_an_abandoned_pick_lets_go_goes_home_and_goes_on_with_the_next_pick():
+    """The experimenter ends a pick (its object fell): the trigger is released, the hand goes
+    home (the pick's last goal) and the next pick follows; abandoning the last pick sends it home
+    and then the operator is done."""
+    T_grasp = pose([0.74, -0.07, 0.85])
+    drop = np.array([0.5, 0.3, 0.95])
+    goals = [
+        *pick_and_place_goals(T_grasp, drop, T_HOME, select=1),
+        *pick_and_place_goals(T_grasp, drop, T_HOME, select=1),
+    ]
+    op, plant = make(goals, seed=4)
+    t = 0.0
+    while not (op.goal_index >= 2 and op.read(t).trigger > 0.9) and t < 60.0:  # closed on the grasp
+        plant.feed(op.read(t))
+        t += 0.01
+    assert op.goal_index == 2 and t < 60.0
+    op.abandon_pick(t)
+    second = next(i for i in range(1, len(goals)) if goals[i].select is not None)
+    assert op.goal_index == second - 1 and goals[second - 1].label == "home"
+    t_end = t + 3.0
+    while t < t_end:
+        plant.feed(op.read(t))
+        t += 0.01
+    assert op.read(t).trigger == 0.0  # let go
+    while op.goal_index < second and t < t_end + 20.0:
+        plant.feed(op.read(t))
+        t += 0.01
+    assert op.goal_index == second
+    assert np.linalg.norm(plant.T[:3, 3] - T_HOME[:3, 3]) < 0.05  # went home first
+    assert [e.kind for e in op.events].count("pick_abandoned") == 1
+    op.abandon_pick(t)  # the last pick ends too: home, and nothing is left to do
+    while not op.done and t < t_end + 40.0:
+        plant.feed(op.read(t))
+        t += 0.01
+    assert op.done and op.goal_index == len(goals)

@@ -209,3 +209,54 @@ def test_a_bottle_picked_again_is_watched_for_disturbances_once_put_back():
         assert event["object"] == object_id and event["by"] == "robot" and event["moved_m"] > 0.025
     finally:
         session.close()
+
+
+def test_a_fallen_bottle_of_experiment_1_fails_its_pick_and_is_put_back_for_the_next():
+    from types import SimpleNamespace
+
+    config = from_dict(RunConfig, {"scenario": "single", "condition": "hmd", "max_duration_s": 1.0})
+    session = Session(config, seed=0)
+    try:
+        object_id = session.tasks[0].name
+        home = session.scene.object_pose(object_id)
+        home_poses = {object_id: home.copy()}
+        out = SimpleNamespace(state=SimpleNamespace(value="initial"), alpha=1.0, gripper_close=False)
+        session._failed_picks = []
+        # Upright and still: nothing happens.
+        session._put_back_fallen(1.0, out, [], home_poses, {})
+        assert session._failed_picks == [] and len(session._pending([])) == 5
+        # Lying on the table beside its place, at rest.
+        lying = home.copy()
+        lying[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+        lying[:3, 3] += [0.15, 0.0, 0.04]
+        session.scene.set_object_pose(object_id, lying)
+        session._put_back_fallen(2.0, out, [], home_poses, {})
+        (pick,) = session._failed_picks
+        assert pick["object"] == object_id and "knocked over" in pick["reason"]
+        assert len(session._pending([])) == 4  # one grasp spent
+        # The operator goes home, the pick's last goal, before the next pick.
+        goals = session.device.goals
+        assert goals[session.device.goal_index].label == "home"
+        assert goals[session.device.goal_index + 1].select is not None
+        # The arm is far from the bottle's place: at the next look it is stood back up, once.
+        assert not session.scene.near_robot(object_id, 0.15)
+        session._put_back_fallen(2.1, out, [], home_poses, {})
+        assert np.allclose(session.scene.object_pose(object_id), home, atol=1e-6)
+        session._put_back_fallen(2.2, out, [], home_poses, {})
+        assert len(session._failed_picks) == 1
+        # In experiment 2 (each bottle once) a fallen bottle stays where it fell.
+    finally:
+        session.close()
+    config = from_dict(RunConfig, {"scenario": "multi", "condition": "hmd", "max_duration_s": 1.0})
+    session = Session(config, seed=0)
+    try:
+        object_id = session.tasks[0].name
+        home = session.scene.object_pose(object_id)
+        lying = home.copy()
+        lying[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+        session.scene.set_object_pose(object_id, lying)
+        session._put_back_fallen(2.0, out, [], {object_id: home}, {})
+        assert session._failed_picks == []
+        assert np.allclose(session.scene.object_pose(object_id), lying)
+    finally:
+        session.close()

@@ -210,16 +210,24 @@ def pick_start_times_s(operator_events: Iterable[dict], placement_times_s: Itera
 
     The start of a pick is the operator's ``goal_start`` of the goal whose selection begins
     it: the last ``goal_start`` at or before the first ``select`` after the previous
-    placement (a retried grasp selects again; only the first selection counts). Without a
-    ``select`` after a placement, the previous placement time stands in.
+    placement (a retried grasp selects again; only the first selection counts), or after the
+    last pick the experimenter ended since (``pick_abandoned``: its object fell; that failed
+    pick is not part of the placed one). Without a ``select`` after a placement, the previous
+    placement time stands in.
     """
     events = [e for e in operator_events if e.get("source", "operator") == "operator"]
     starts, t_prev = [], -math.inf
     for t_place in placement_times_s:
+        abandoned = [
+            float(e["t_s"])
+            for e in events
+            if e.get("kind") == "pick_abandoned" and t_prev <= float(e["t_s"]) <= t_place
+        ]
+        t_from = max([t_prev, *abandoned])
         selects = [
             float(e["t_s"])
             for e in events
-            if e.get("kind") == "select" and t_prev <= float(e["t_s"]) <= t_place
+            if e.get("kind") == "select" and t_from <= float(e["t_s"]) <= t_place
         ]
         if not selects:
             starts.append(t_prev)
@@ -227,7 +235,7 @@ def pick_start_times_s(operator_events: Iterable[dict], placement_times_s: Itera
             goal_starts = [
                 float(e["t_s"])
                 for e in events
-                if e.get("kind") == "goal_start" and t_prev <= float(e["t_s"]) <= selects[0]
+                if e.get("kind") == "goal_start" and t_from <= float(e["t_s"]) <= selects[0]
             ]
             starts.append(goal_starts[-1] if goal_starts else selects[0])
         t_prev = float(t_place)

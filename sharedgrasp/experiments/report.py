@@ -497,7 +497,9 @@ def render_markdown(report: dict, out: Path) -> str:
         f"Tests: {OMNIBUS_TEST} across conditions (eta squared), pairwise {PAIRWISE_TEST} (Hedges' g, "
         "positive when the first condition's mean is larger). Medians and IQRs (75th - 25th percentile) "
         "over the pooled observations; completed grasps (experiment 1) or completed trials (experiment 2) "
-        "only; success rate = placed/attempted. The path is that of the Kalman-filtered hand after the "
+        "only; success rate = placed/attempted. In experiment 1 a bottle that falls over or off the "
+        "table ends its grasp as failed: the operator goes home, the experimenter stands the bottle "
+        "back up and the next grasp begins (one fall costs one of the five grasps). The path is that of the Kalman-filtered hand after the "
         "run summary's zero-phase low-pass (`sharedgrasp.measures`); the 'Kalman only' column keeps the "
         "residual tracker noise and tremor, which add length in proportion to the time taken.",
         "",

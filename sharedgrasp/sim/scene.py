@@ -570,6 +570,11 @@ class Scene:
             and not p.getContactPoints(obj.body_id, self.robot.body_id, physicsClientId=self.client)
         )
 
+    def near_robot(self, object_id: str, distance_m: float) -> bool:
+        """Whether any part of the robot is within ``distance_m`` of the object where it is now."""
+        body = self._object(object_id).body_id
+        return bool(p.getClosestPoints(body, self.robot.body_id, distance_m, physicsClientId=self.client))
+
     def body_ids(self) -> dict[str, int]:
         """Object id -> pybullet body id."""
         return {key: obj.body_id for key, obj in self.objects.items()}

@@ -267,6 +267,24 @@ class SimulatedOperator(SharedControlResponse):
     def close(self) -> None:
         """Nothing to release."""
 
+    def abandon_pick(self, t_s: float) -> None:
+        """The experimenter has ended the current pick (its object fell): let go of the trigger
+        if it is pulled and go back home, the pick's last goal, before the next pick begins
+        (the paper's grasps start with the hand at home)."""
+        if self._phase == "done":
+            return
+        nxt = next(
+            (i for i in range(self._goal_i + 1, len(self.goals)) if self.goals[i].select is not None),
+            len(self.goals),
+        )
+        home = max(nxt - 1, self._goal_i)
+        self._log(t_s, "pick_abandoned", f"goal {self._goal_i} -> {home}")
+        t_go = t_s + self._uniform(self.params.reaction_time_s)
+        if self.trigger.value(t_s) > 0.0:
+            self.trigger.move_to(t_s, t_go, 0.0)
+        self._goal_i = home
+        self._start_goal(t_go + self.params.trigger_ramp_s)
+
     @property
     def done(self) -> bool:
         """True once every goal has been completed."""
