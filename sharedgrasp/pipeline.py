@@ -58,7 +58,7 @@ from sharedgrasp.teleop.faults import FaultConfig, FaultyDevice, FaultyXtion
 from sharedgrasp.teleop.filter import KalmanPoseFilter, PoseFilterConfig
 from sharedgrasp.teleop.mapping import FilteredHandMapper, MappingConfig, MotionMapper
 from sharedgrasp.teleop.operator import ControlView, OperatorParams, SimulatedOperator, pick_and_place_goals
-from sharedgrasp.teleop.placing import place_view_in_scene
+from sharedgrasp.teleop.placing import MAX_HOLD_DISTANCE_M, place_view_in_scene
 from sharedgrasp.teleop.views import ViewOverlay
 from sharedgrasp.video import NullRecorder
 
@@ -277,6 +277,7 @@ class Session:
         self._reperceptions: list[dict] = []  # every fresh look at a moved object, for the summary
         self._failed_picks: list[dict] = []  # picks ended by a fall (experiment 1), for the summary
         self._awaiting_put_back: set[str] = set()  # fallen objects the experimenter will stand up
+        self._releases_over_box: list[tuple[float, str]] = []  # (t, object) let go over the box
         if self.plan is not None:
             for oid, xy in self._planned_xy.items():
                 number = self.plan.number_nearest(xy, max_distance_m=0.05)
@@ -456,6 +457,27 @@ class Session:
         self._reperceptions.append(record)
         log.info("%s looked at again in %.0f ms: %s", object_id, record["wall_ms"], record["outcome"])
 
+    def _note_release(self, t_s: float) -> None:
+        """The gripper opens: remember the object it let go of over the box's inside (one that
+        is not placed after that fell or bounced out of the box)."""
+        p_ee = self.robot.link_pose(self.arm.ee_frame)[:3, 3]
+        nearest = min(
+            self.scene.objects, key=lambda oid: np.linalg.norm(self.scene.object_centroid(oid) - p_ee)
+        )
+        c = self.scene.object_centroid(nearest)
+        box = self.scene.box
+        over_box = np.all(c[:2] >= box.inner_min_m[:2]) and np.all(c[:2] <= box.inner_max_m[:2])
+        if np.linalg.norm(c - p_ee) < MAX_HOLD_DISTANCE_M and over_box:
+            self._releases_over_box.append((t_s, nearest))
+
+    def _fell_out_of_box(self, placements: list) -> list[dict]:
+        """Objects let go over the box and not placed after it (they fell or bounced out)."""
+        out = []
+        for t_release, name in self._releases_over_box:
+            if not any(name == placed and t_place >= t_release for t_place, placed in placements):
+                out.append({"t_s": round(t_release, 3), "object": name})
+        return out
+
     def _put_back_fallen(self, t_s, out, placements, home_poses, released_at) -> None:
         """Experiment 1 (an object picked again and again): a bottle that fell over or off the
         table, once at rest, ends its pick as failed; the operator goes back home and the
@@ -634,6 +656,7 @@ class Session:
         home_poses = {oid: self.scene.object_pose(oid) for oid in self.scene.objects}
         self._disturbances = DisturbanceMonitor()
         self._failed_picks, self._awaiting_put_back = [], set()
+        self._releases_over_box: list[tuple[float, str]] = []
         released_at: dict[str, float] = {}
         t_s, t_done, t_operator_done = 0.0, math.nan, math.nan
         wall0 = time.perf_counter()
@@ -684,6 +707,8 @@ class Session:
                     self.q_cmd = self._guarded(self.ik.step(self.q_cmd, T_ik, self.dt_s), out.state.value)
             self.robot.command_arm(self.q_cmd)
             if out.gripper_close != self.robot.gripper.is_closing:
+                if not out.gripper_close:
+                    self._note_release(t_s)
                 self.robot.gripper.close() if out.gripper_close else self.robot.gripper.open()
             self.world.step_for(self.dt_s)
             t_s = (tick + 1) * self.dt_s
@@ -871,6 +896,7 @@ class Session:
             "objects_total": len(self.tasks),
             "placements": [{"t_s": round(t, 6), "object": name} for t, name in placements],
             "failed_picks": list(self._failed_picks),
+            "fell_out_of_box": self._fell_out_of_box(placements),
             "seed": self.seed,
             "scenario": self.config.scenario,
             "condition": self.config.condition,

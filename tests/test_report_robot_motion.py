@@ -17,6 +17,8 @@ def _trial(key, takeovers, hand_backs=(), disturbances=(), tracking=None):
         "collision_guard": {"ticks_changed": 3, "failures": 0},
         "tracking_error": tracking or {},
         "branch_switches": {"outcomes": {"switched": 2, "unreachable": 1}},
+        "fell_out_of_box": [{"t_s": 3.0, "object": "bottle_1"}],
+        "failed_picks": [{"t_s": 4.0, "object": "bottle_blue", "reason": "fell off the table"}] * 2,
     }
     return TrialResult(key, Path(key), summary, {})
 
@@ -57,4 +59,5 @@ def test_robot_motion_counts_takeovers_hand_backs_and_who_moved_what():
     assert r["tracking"]["grasping"]["followed_within_0p3s"] is None  # a summary without the measure
     assert r["tracking"]["initial"]["followed_within_0p3s"] == pytest.approx(0.8)
     assert r["branch_switches"] == 4
+    assert (r["fell_out_of_box"], r["fallen_grasps"]) == (2, 4)
     assert robot_motion([])["takeovers"] == 0

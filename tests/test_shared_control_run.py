@@ -260,3 +260,24 @@ def test_a_fallen_bottle_of_experiment_1_fails_its_pick_and_is_put_back_for_the_
         assert np.allclose(session.scene.object_pose(object_id), lying)
     finally:
         session.close()
+
+
+def test_an_object_let_go_over_the_box_and_not_placed_after_is_reported_as_fallen_out():
+    config = from_dict(RunConfig, {"scenario": "multi", "condition": "hmd", "max_duration_s": 1.0})
+    session = Session(config, seed=0)
+    try:
+        # The gripper opening at home, beside a bottle on the table: not over the box.
+        name = session.tasks[0].name
+        T = session.scene.object_pose(name)
+        p_ee = session.robot.link_pose(session.arm.ee_frame)[:3, 3]
+        T[:3, 3] = p_ee - (session.scene.object_centroid(name) - T[:3, 3])
+        session.scene.set_object_pose(name, T)  # the bottle where the hand is
+        session._note_release(1.0)
+        assert session._releases_over_box == []
+        session._releases_over_box = [(1.0, "bottle_1"), (2.0, "bottle_2")]
+        assert session._fell_out_of_box([(1.5, "bottle_1")]) == [{"t_s": 2.0, "object": "bottle_2"}]
+        assert session._fell_out_of_box([(0.5, "bottle_1"), (2.5, "bottle_2")]) == [
+            {"t_s": 1.0, "object": "bottle_1"}
+        ]
+    finally:
+        session.close()

@@ -203,6 +203,8 @@ def robot_motion(trials: list[TrialResult]) -> dict:
         "hand_backs": dict(hand_backs),
         "objects_moved_by_robot": sum(d["by"] == "robot" for d in disturbances),
         "objects_moved_by_operator": sum(d["by"] == "operator" for d in disturbances),
+        "fell_out_of_box": sum(len(tr.summary.get("fell_out_of_box", [])) for tr in trials),
+        "fallen_grasps": sum(len(tr.summary.get("failed_picks", [])) for tr in trials),
         "reperceptions": sum(len(tr.summary.get("reperceptions", [])) for tr in trials),
         "reperceptions_regrasped": sum(
             r["outcome"] == "grasp selected again"
@@ -444,8 +446,9 @@ def _robot_motion_lines(summary: dict) -> list[str]:
         "",
         "| condition | takeovers solved | straight / RRT-Connect | planning median / p99 [ms] "
         "| motion median [s] | min clearance [cm] | hand-backs | moved by robot / operator "
-        "| fresh looks (regrasped) | guard: ticks changed |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| fresh looks (regrasped) | guard: ticks changed | let go over the box, not placed "
+        "| grasps ended by a fall |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for c, r in summary.get("robot_motion", {}).items():
         hb = ", ".join(f"{k} {v}" for k, v in sorted(r["hand_backs"].items())) or "none"
@@ -454,7 +457,8 @@ def _robot_motion_lines(summary: dict) -> list[str]:
             f"| {c.upper()} | {r['takeovers_solved']} / {r['takeovers']} | {r['straight']} / {r['rrt_connect']} "
             f"| {_fmt(r['planning_ms_median'], 0)} / {_fmt(r['planning_ms_p99'], 0)} | {_fmt(r['motion_s_median'])} "
             f"| {clearance} | {hb} | {r['objects_moved_by_robot']} / {r['objects_moved_by_operator']} "
-            f"| {r['reperceptions']} ({r['reperceptions_regrasped']}) | {r['guard_ticks_changed']} |"
+            f"| {r['reperceptions']} ({r['reperceptions_regrasped']}) | {r['guard_ticks_changed']} "
+            f"| {r.get('fell_out_of_box', '-')} | {r.get('fallen_grasps', '-')} |"
         )
     lines += [
         "",
