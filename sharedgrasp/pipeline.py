@@ -74,9 +74,8 @@ REST_SPEED_M_S = 0.02  # an object moving slower than this has come to rest: it 
 # head camera (a look with the hand at a bottle it had just pushed saw too few of its points for
 # a grasp, three times in a row, and the bottle lost its assistance for the rest of the run).
 REPERCEIVE_HAND_CLEAR_M = 0.2
-PUT_BACK_CLEARANCE_M = (
-    0.03  # the experimenter puts a fallen bottle back once the robot is this clear of its place
-)
+# The experimenter stands a fallen bottle back up once the robot is this far from its place [m].
+PUT_BACK_CLEARANCE_M = 0.15
 SETTLE_AFTER_OPERATOR_S = 3.0  # after the operator's last goal, time for a released object to settle
 CONDITION_POLICY = {"sc": "sigmoid", "hmd": "direct", "lcd": "direct"}
 
