@@ -74,8 +74,12 @@ REST_SPEED_M_S = 0.02  # an object moving slower than this has come to rest: it 
 # head camera (a look with the hand at a bottle it had just pushed saw too few of its points for
 # a grasp, three times in a row, and the bottle lost its assistance for the rest of the run).
 REPERCEIVE_HAND_CLEAR_M = 0.2
-# The experimenter stands a fallen bottle back up once the robot is this far from its place [m].
+# The experimenter stands a fallen bottle back up once the robot is this far from its place [m]
+# and the arm is still: no joint commanded to move by more than PUT_BACK_STILL_RAD in the 0.1 s
+# between two checks (the operator is home; measured: a bottle put back while the hand was on its
+# way home was swept off the table by it).
 PUT_BACK_CLEARANCE_M = 0.15
+PUT_BACK_STILL_RAD = 0.005
 SETTLE_AFTER_OPERATOR_S = 3.0  # after the operator's last goal, time for a released object to settle
 CONDITION_POLICY = {"sc": "sigmoid", "hmd": "direct", "lcd": "direct"}
 
@@ -276,6 +280,7 @@ class Session:
         self._reperceptions: list[dict] = []  # every fresh look at a moved object, for the summary
         self._failed_picks: list[dict] = []  # picks ended by a fall (experiment 1), for the summary
         self._awaiting_put_back: set[str] = set()  # fallen objects the experimenter will stand up
+        self._q_at_last_check = self.q_cmd.copy()  # the arm command at the previous fall check
         self._releases_over_box: list[tuple[float, str]] = []  # (t, object) let go over the box
         if self.plan is not None:
             for oid, xy in self._planned_xy.items():
@@ -480,11 +485,16 @@ class Session:
     def _put_back_fallen(self, t_s, out, placements, home_poses, released_at) -> None:
         """Experiment 1 (an object picked again and again): a bottle that fell over or off the
         table, once at rest, ends its pick as failed; the operator goes back home and the
-        experimenter stands the bottle back where it was once the robot is clear of that place.
+        experimenter stands the bottle back where it was once the arm is still and clear of that
+        place.
         One fall then costs one grasp, not the rest of the trial (measured before: an LCD
         operator who knocked the bottle off the table at its second pick spent the remaining
         270 s reaching for it)."""
+        arm_still = float(np.max(np.abs(self.q_cmd - self._q_at_last_check))) < PUT_BACK_STILL_RAD
+        self._q_at_last_check = self.q_cmd.copy()
         for object_id in list(self._awaiting_put_back):
+            if not arm_still:
+                continue  # the operator is still moving the arm (home, after the fall)
             lying = self.scene.object_pose(object_id)
             self.scene.set_object_pose(object_id, home_poses[object_id])
             if self.scene.near_robot(object_id, PUT_BACK_CLEARANCE_M):
@@ -655,6 +665,7 @@ class Session:
         home_poses = {oid: self.scene.object_pose(oid) for oid in self.scene.objects}
         self._disturbances = DisturbanceMonitor()
         self._failed_picks, self._awaiting_put_back = [], set()
+        self._q_at_last_check = self.q_cmd.copy()
         self._releases_over_box: list[tuple[float, str]] = []
         released_at: dict[str, float] = {}
         t_s, t_done, t_operator_done = 0.0, math.nan, math.nan

@@ -238,11 +238,15 @@ def test_a_fallen_bottle_of_experiment_1_fails_its_pick_and_is_put_back_for_the_
         goals = session.device.goals
         assert goals[session.device.goal_index].label == "home"
         assert goals[session.device.goal_index + 1].select is not None
-        # The arm is far from the bottle's place: at the next look it is stood back up, once.
+        # The arm far from the bottle's place but moving (on its way home): not yet.
         assert not session.scene.near_robot(object_id, 0.15)
+        session.q_cmd = session.q_cmd + 0.02
         session._put_back_fallen(2.1, out, [], home_poses, {})
-        assert np.allclose(session.scene.object_pose(object_id), home, atol=1e-6)
+        assert not np.allclose(session.scene.object_pose(object_id), home, atol=1e-6)
+        # Still at the next look: stood back up, once.
         session._put_back_fallen(2.2, out, [], home_poses, {})
+        assert np.allclose(session.scene.object_pose(object_id), home, atol=1e-6)
+        session._put_back_fallen(2.3, out, [], home_poses, {})
         assert len(session._failed_picks) == 1
         # In experiment 2 (each bottle once) a fallen bottle stays where it fell.
     finally:
