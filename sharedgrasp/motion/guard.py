@@ -42,8 +42,9 @@ class GuardOptions:
     in_direct_control : guard direct teleoperation too (the paper's HMD and LCD conditions; on by
         default). Measured both ways: with it off, 14 of 30 experiment-2 HMD trials of the
         default study failed (the second bottle fell over the box's wall as the operator lowered
-        it in); re-run with it on, those trials succeeded (docs/study/report.md). With it on, the
-        guard has held the arm off the box's near wall in a few HMD trials instead."""
+        it in); re-run with it on, 13 of those 14 succeeded. With it on, the default study's HMD
+        trials completed 30 of 30 (experiment 2) and 48 of 50 grasps (experiment 1: in one trial
+        the arm, held off the table at its joint limits, knocked the bottle over)."""
 
     enabled: bool = True
     in_direct_control: bool = True
