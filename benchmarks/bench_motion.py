@@ -109,3 +109,51 @@ def test_planner_rrt_connect_round_a_block(benchmark, arm):
     planner = JointPlanner(world, seed=0)
     result = benchmark.pedantic(lambda: planner.plan(q_a, q_b), rounds=10, iterations=1)
     assert result.ok and result.method == "rrt_connect"
+
+
+def _blocked_pairs(arm, world, n, seed=1):
+    """``n`` seeded pairs of clear configurations whose straight joint line is blocked."""
+    rng = np.random.default_rng(seed)
+    pairs = []
+    while len(pairs) < n:
+        q_a, q_b = arm.random_q(rng, 2, margin=0.05)
+        if world.in_collision(q_a) or world.in_collision(q_b) or world.segment_free(q_a, q_b):
+            continue
+        pairs.append((q_a, q_b))
+    return pairs
+
+
+def test_rrt_connect_path_simplifiers(benchmark, arm, world):
+    """RRT-Connect's path simplified by shortcut rounds (the default) against OMPL's default
+    simplification (with B-spline smoothing) on the same queries and seeds: state checks and
+    the timed motions' total duration, then the default's planning time."""
+    import dataclasses
+
+    from sharedgrasp.motion.planner import PlannerOptions
+
+    pairs = _blocked_pairs(arm, world, 8)
+    outcome = {}
+    for simplifier in ("ompl", "shortcut"):
+        options = dataclasses.replace(PlannerOptions(), simplifier=simplifier, time_limit_s=2.0)
+        planner = JointPlanner(world, options, seed=0)
+        checks = [0]
+        validity = planner._validity
+
+        def counted(*args, _validity=validity, _checks=checks):
+            valid = _validity(*args)
+
+            def count(q):
+                _checks[0] += 1
+                return valid(q)
+
+            return count
+
+        planner._validity = counted
+        motions = [planner.plan(q_a, q_b) for q_a, q_b in pairs]
+        assert all(m.ok and m.method == "rrt_connect" for m in motions)
+        outcome[simplifier] = (checks[0], sum(m.trajectory.duration_s for m in motions))
+    print(f"\nstate checks, timed motion total [s]: {outcome}")
+    assert outcome["shortcut"][0] < outcome["ompl"][0]
+    assert outcome["shortcut"][1] <= outcome["ompl"][1]
+    planner = JointPlanner(world, seed=0)
+    benchmark.pedantic(lambda: [planner.plan(q_a, q_b) for q_a, q_b in pairs], rounds=3, iterations=1)

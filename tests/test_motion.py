@@ -7,7 +7,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from sharedgrasp.errors import InputError, PerceptionError
+from sharedgrasp.errors import ConfigError, InputError, PerceptionError
 from sharedgrasp.kinematics.ik import NullSpaceIK
 from sharedgrasp.motion.planner import JointPlanner, PlannerOptions
 from sharedgrasp.motion.trajectory import TimingLimits, time_path
@@ -165,6 +165,22 @@ def test_planner_goes_straight_when_clear_and_round_an_obstacle_otherwise(arm):
     assert np.all(np.abs(np.diff(samples, axis=0)) <= planner.velocity_limit * 0.01 + 1e-9)
     again = JointPlanner(world, seed=1).plan(q_a, q_b)
     np.testing.assert_array_equal(again.trajectory.waypoints, planned.trajectory.waypoints)
+
+
+def test_both_path_simplifiers_keep_the_clearance_and_the_shortcut_one_stops_less(arm):
+    q_a, q_b, world = _blocked_motion(arm, _table(top_z=0.2))
+    motions = {
+        name: JointPlanner(world, PlannerOptions(simplifier=name), seed=1).plan(q_a, q_b)
+        for name in ("shortcut", "ompl")
+    }
+    for m in motions.values():
+        assert m.ok and m.method == "rrt_connect"
+        assert not any(world.in_collision(q) for q in m.trajectory.sample(0.01))
+        np.testing.assert_allclose(m.trajectory.waypoints[[0, -1]], [q_a, q_b], atol=1e-9)
+    # Every waypoint is a stop of the timed motion: B-spline smoothing adds them.
+    assert len(motions["shortcut"].trajectory.waypoints) <= len(motions["ompl"].trajectory.waypoints)
+    with pytest.raises(ConfigError, match="simplifier"):
+        PlannerOptions(simplifier="bspline").validate()
 
 
 def test_planner_reports_unreachable_goals_and_bad_input(arm):

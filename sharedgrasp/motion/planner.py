@@ -35,6 +35,7 @@ TARGET_DEPTH_SLACK_M = 0.001
 # path (joint-space length) by less than SIMPLIFY_GAIN_RAD.
 SIMPLIFY_ROUNDS = 10
 SIMPLIFY_GAIN_RAD = 1e-3
+SIMPLIFIERS = ("shortcut", "ompl")
 
 
 @dataclass(frozen=True)
@@ -49,12 +50,16 @@ class PlannerOptions:
         than the clearance, without touching anything but the target: the operator may have left
         the hand next to a neighbour, or with a finger on the target, and the robot must be able
         to move away [rad].
+    simplifier : how RRT-Connect's path is simplified: "shortcut" (shortcut rounds until the path
+        stops getting shorter, then redundant vertices dropped; see :meth:`JointPlanner._simplify`)
+        or "ompl" (OMPL's ``simplifySolution``, with B-spline smoothing).
     """
 
     time_limit_s: float = 0.5
     resolution_rad: float = 0.02
     range_rad: float = 0.0
     escape_rad: float = 0.25
+    simplifier: str = "shortcut"
     timing: TimingLimits = field(default_factory=TimingLimits)
 
     def validate(self) -> None:
@@ -64,6 +69,8 @@ class PlannerOptions:
             raise ConfigError(f"resolution_rad must be in (0, 0.2], got {self.resolution_rad}")
         if not (np.isfinite(self.range_rad) and self.range_rad >= 0):
             raise ConfigError(f"range_rad must be >= 0, got {self.range_rad}")
+        if self.simplifier not in SIMPLIFIERS:
+            raise ConfigError(f"simplifier must be one of {SIMPLIFIERS}, got {self.simplifier!r}")
         self.timing.validate()
 
 
@@ -233,8 +240,12 @@ class JointPlanner:
         solved = setup.solve(self.options.time_limit_s)
         if not solved or not setup.haveExactSolutionPath():
             return None
-        path = setup.getSolutionPath()
-        self._simplify(og.PathSimplifier(info), path)
+        if self.options.simplifier == "ompl":
+            setup.simplifySolution()
+            path = setup.getSolutionPath()
+        else:
+            path = setup.getSolutionPath()
+            self._simplify(og.PathSimplifier(info), path)
         return np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
 
     @staticmethod
