@@ -1,12 +1,15 @@
 """End-to-end shared control (SC): perception, grasp selection, assistance, robot grasp, hand-back."""
 
 import logging
+from contextlib import contextmanager
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from sharedgrasp.config import from_dict
 from sharedgrasp.kinematics.model import ArmModel
+from sharedgrasp.measures import DisturbanceMonitor
 from sharedgrasp.pipeline import RunConfig, Session
 
 
@@ -165,12 +168,34 @@ def test_an_upright_bottle_pushed_aside_is_looked_at_again_and_keeps_a_grasp(cap
     assert np.allclose(session.arm.fk(after.q_grasp)[:3, 3], after.T_base_grasp[:3, 3], atol=1e-3)
 
 
+@contextmanager
+def short_session(scenario: str, condition: str):
+    """A built session (perception and plan under SC) that is not run."""
+    config = from_dict(RunConfig, {"scenario": scenario, "condition": condition, "max_duration_s": 1.0})
+    session = Session(config, seed=0)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def control_output(state: str, alpha: float = 1.0) -> SimpleNamespace:
+    """What the session's monitors read of a controller output."""
+    return SimpleNamespace(state=SimpleNamespace(value=state), alpha=alpha, gripper_close=False)
+
+
+def lying(T_upright: np.ndarray, offset_m=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """The pose of a bottle fallen over along +x, shifted by ``offset_m``."""
+    T = T_upright.copy()
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    T[:3, 3] += offset_m
+    return T
+
+
 def test_a_bottle_put_back_for_the_next_pick_is_back_in_the_robots_collision_world():
     """Experiment 1: carried into the box the bottle leaves the collision world; put back by the
     experimenter it must be there again, at its first perceived pose, with its first target."""
-    config = from_dict(RunConfig, {"scenario": "single", "condition": "sc", "max_duration_s": 1.0})
-    session = Session(config, seed=0)
-    try:
+    with short_session("single", "sc") as session:
         ((number, object_id),) = session._object_of_target.items()
         first = next(o for o in session.plan.objects if o.target.number == number)
         world = session.motion.world
@@ -182,22 +207,14 @@ def test_a_bottle_put_back_for_the_next_pick_is_back_in_the_robots_collision_wor
         assert world.obstacles[first.obstacle.name] is first.obstacle
         assert session.controller.targets[number] is first.target and first.target.feasible
         assert np.allclose(session._planned_xy[object_id], session.scene.object_pose(object_id)[:2, 3])
-    finally:
-        session.close()
 
 
 def test_a_bottle_picked_again_is_watched_for_disturbances_once_put_back():
     """Placed once of five times, experiment 1's bottle is still watched: a push is reported."""
-    from types import SimpleNamespace
-
-    from sharedgrasp.measures import DisturbanceMonitor
-
-    config = from_dict(RunConfig, {"scenario": "single", "condition": "sc", "max_duration_s": 1.0})
-    session = Session(config, seed=0)
-    try:
+    with short_session("single", "sc") as session:
         object_id = session.tasks[0].name
         placements = [(10.0, object_id)]
-        out = SimpleNamespace(state=SimpleNamespace(value="grasping"), alpha=0.0, gripper_close=False)
+        out = control_output("grasping", alpha=0.0)
         released_at = {object_id: 0.0}  # put back long ago
         session._disturbances = DisturbanceMonitor()  # as a run starts it
         session._monitor_disturbances(20.0, out, placements, released_at)
@@ -207,29 +224,19 @@ def test_a_bottle_picked_again_is_watched_for_disturbances_once_put_back():
         session._monitor_disturbances(20.1, out, placements, released_at)
         (event,) = session._disturbances.events
         assert event["object"] == object_id and event["by"] == "robot" and event["moved_m"] > 0.025
-    finally:
-        session.close()
 
 
 def test_a_fallen_bottle_of_experiment_1_fails_its_pick_and_is_put_back_for_the_next():
-    from types import SimpleNamespace
-
-    config = from_dict(RunConfig, {"scenario": "single", "condition": "hmd", "max_duration_s": 1.0})
-    session = Session(config, seed=0)
-    try:
+    out = control_output("initial")
+    with short_session("single", "hmd") as session:
         object_id = session.tasks[0].name
         home = session.scene.object_pose(object_id)
         home_poses = {object_id: home.copy()}
-        out = SimpleNamespace(state=SimpleNamespace(value="initial"), alpha=1.0, gripper_close=False)
-        session._failed_picks = []
         # Upright and still: nothing happens.
         session._put_back_fallen(1.0, out, [], home_poses, {})
         assert session._failed_picks == [] and len(session._pending([])) == 5
         # Lying on the table beside its place, at rest.
-        lying = home.copy()
-        lying[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
-        lying[:3, 3] += [0.15, 0.0, 0.04]
-        session.scene.set_object_pose(object_id, lying)
+        session.scene.set_object_pose(object_id, lying(home, (0.15, 0.0, 0.04)))
         session._put_back_fallen(2.0, out, [], home_poses, {})
         (pick,) = session._failed_picks
         assert pick["object"] == object_id and "knocked over" in pick["reason"]
@@ -248,34 +255,24 @@ def test_a_fallen_bottle_of_experiment_1_fails_its_pick_and_is_put_back_for_the_
         assert np.allclose(session.scene.object_pose(object_id), home, atol=1e-6)
         session._put_back_fallen(2.3, out, [], home_poses, {})
         assert len(session._failed_picks) == 1
-        # In experiment 2 (each bottle once) a fallen bottle stays where it fell.
-    finally:
-        session.close()
-    config = from_dict(RunConfig, {"scenario": "multi", "condition": "hmd", "max_duration_s": 1.0})
-    session = Session(config, seed=0)
-    try:
+    # In experiment 2 (each bottle once) a fallen bottle stays where it fell.
+    with short_session("multi", "hmd") as session:
         object_id = session.tasks[0].name
         home = session.scene.object_pose(object_id)
-        lying = home.copy()
-        lying[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
-        session.scene.set_object_pose(object_id, lying)
+        session.scene.set_object_pose(object_id, lying(home))
         session._put_back_fallen(2.0, out, [], {object_id: home}, {})
         assert session._failed_picks == []
-        assert np.allclose(session.scene.object_pose(object_id), lying)
-    finally:
-        session.close()
+        assert np.allclose(session.scene.object_pose(object_id), lying(home))
 
 
 def test_an_object_let_go_over_the_box_and_not_placed_after_is_reported_as_fallen_out():
-    config = from_dict(RunConfig, {"scenario": "multi", "condition": "hmd", "max_duration_s": 1.0})
-    session = Session(config, seed=0)
-    try:
-        # The gripper opening at home, beside a bottle on the table: not over the box.
+    with short_session("multi", "hmd") as session:
+        # The gripper opening at home with a bottle in it: not over the box, not noted.
         name = session.tasks[0].name
         T = session.scene.object_pose(name)
         p_ee = session.robot.link_pose(session.arm.ee_frame)[:3, 3]
         T[:3, 3] = p_ee - (session.scene.object_centroid(name) - T[:3, 3])
-        session.scene.set_object_pose(name, T)  # the bottle where the hand is
+        session.scene.set_object_pose(name, T)
         session._note_release(1.0)
         assert session._releases_over_box == []
         session._releases_over_box = [(1.0, "bottle_1"), (2.0, "bottle_2")]
@@ -283,5 +280,3 @@ def test_an_object_let_go_over_the_box_and_not_placed_after_is_reported_as_falle
         assert session._fell_out_of_box([(0.5, "bottle_1"), (2.5, "bottle_2")]) == [
             {"t_s": 1.0, "object": "bottle_1"}
         ]
-    finally:
-        session.close()
