@@ -278,10 +278,7 @@ class Session:
         self._first_xy = {oid: xy.copy() for oid, xy in self._planned_xy.items()}
         self._object_of_target: dict[int, str] = {}
         self._reperceptions: list[dict] = []  # every fresh look at a moved object, for the summary
-        self._failed_picks: list[dict] = []  # picks ended by a fall (experiment 1), for the summary
-        self._awaiting_put_back: set[str] = set()  # fallen objects the experimenter will stand up
-        self._q_at_last_check = self.q_cmd.copy()  # the arm command at the previous fall check
-        self._releases_over_box: list[tuple[float, str]] = []  # (t, object) let go over the box
+        self._start_monitors()
         if self.plan is not None:
             for oid, xy in self._planned_xy.items():
                 number = self.plan.number_nearest(xy, max_distance_m=0.05)
@@ -413,7 +410,7 @@ class Session:
         object_id = self._object_of_target.get(target.number)
         if object_id is None:
             return
-        tilt_deg = math.degrees(math.acos(min(1.0, float(self.scene.object_axis(object_id)[2]))))
+        tilt_deg = self.scene.object_tilt_deg(object_id)
         moved_m = float(
             np.linalg.norm(self.scene.object_pose(object_id)[:2, 3] - self._planned_xy[object_id])
         )
@@ -461,18 +458,29 @@ class Session:
         self._reperceptions.append(record)
         log.info("%s looked at again in %.0f ms: %s", object_id, record["wall_ms"], record["outcome"])
 
+    def _start_monitors(self) -> None:
+        """What the run's monitors record, empty (at construction and when a run starts)."""
+        self._disturbances = DisturbanceMonitor()
+        self._failed_picks: list[dict] = []  # picks ended by a fall (experiment 1), for the summary
+        self._awaiting_put_back: set[str] = set()  # fallen objects the experimenter will stand up
+        self._q_at_last_check = self.q_cmd.copy()  # the arm command at the previous fall check
+        self._releases_over_box: list[tuple[float, str]] = []  # (t, object) let go over the box
+
+    def _object_in_hand(self, max_distance_m: float) -> str | None:
+        """The scene object whose centroid is nearest the end-effector, if within ``max_distance_m``."""
+        p_ee = self.robot.link_pose(self.arm.ee_frame)[:3, 3]
+        distance = {
+            oid: float(np.linalg.norm(self.scene.object_centroid(oid) - p_ee)) for oid in self.scene.objects
+        }
+        nearest = min(distance, key=distance.get, default=None)
+        return nearest if nearest is not None and distance[nearest] < max_distance_m else None
+
     def _note_release(self, t_s: float) -> None:
         """The gripper opens: remember the object it let go of over the box's inside (one that
         is not placed after that fell or bounced out of the box)."""
-        p_ee = self.robot.link_pose(self.arm.ee_frame)[:3, 3]
-        nearest = min(
-            self.scene.objects, key=lambda oid: np.linalg.norm(self.scene.object_centroid(oid) - p_ee)
-        )
-        c = self.scene.object_centroid(nearest)
-        box = self.scene.box
-        over_box = np.all(c[:2] >= box.inner_min_m[:2]) and np.all(c[:2] <= box.inner_max_m[:2])
-        if np.linalg.norm(c - p_ee) < MAX_HOLD_DISTANCE_M and over_box:
-            self._releases_over_box.append((t_s, nearest))
+        released = self._object_in_hand(MAX_HOLD_DISTANCE_M)
+        if released is not None and self.scene.box.above_inside(self.scene.object_centroid(released)):
+            self._releases_over_box.append((t_s, released))
 
     def _fell_out_of_box(self, placements: list) -> list[dict]:
         """Objects let go over the box and not placed after it (they fell or bounced out)."""
@@ -511,7 +519,7 @@ class Session:
                 continue
             if sum(t.name == object_id for t in self.tasks) < 2:
                 continue
-            tilt_deg = math.degrees(math.acos(np.clip(self.scene.object_axis(object_id)[2], -1.0, 1.0)))
+            tilt_deg = self.scene.object_tilt_deg(object_id)
             off_table = self.scene.object_centroid(object_id)[2] < self.scene.table.top_height_m
             at_rest = self.scene.object_speed(object_id) < REST_SPEED_M_S
             if not ((tilt_deg > KNOCKED_OVER_TILT_DEG or off_table) and at_rest):
@@ -663,10 +671,7 @@ class Session:
         samples: list = []
         object_poses: dict[str, list] = {oid: [] for oid in self.scene.objects}
         home_poses = {oid: self.scene.object_pose(oid) for oid in self.scene.objects}
-        self._disturbances = DisturbanceMonitor()
-        self._failed_picks, self._awaiting_put_back = [], set()
-        self._q_at_last_check = self.q_cmd.copy()
-        self._releases_over_box: list[tuple[float, str]] = []
+        self._start_monitors()
         released_at: dict[str, float] = {}
         t_s, t_done, t_operator_done = 0.0, math.nan, math.nan
         wall0 = time.perf_counter()
@@ -782,13 +787,7 @@ class Session:
 
     def _held_object(self, out: ControlOutput) -> str | None:
         """The scene object the gripper is closing on or holding (robot's grasp or operator's)."""
-        if not out.gripper_close:
-            return None
-        p_ee = self.robot.link_pose(self.arm.ee_frame)[:3, 3]
-        nearest = min(
-            self.scene.objects, key=lambda oid: np.linalg.norm(self.scene.object_centroid(oid) - p_ee)
-        )
-        return nearest if np.linalg.norm(self.scene.object_centroid(nearest) - p_ee) < 0.1 else None
+        return self._object_in_hand(0.1) if out.gripper_close else None
 
     def _tracking_error(self, traj: TrajectoryLog) -> dict:
         if not len(traj):

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from test_sim import carry_and_drop, dls_ik, move_arm, side_grasp
+from test_sim import carry_and_drop, grasp_from_the_front, move_arm
 
 from sharedgrasp.errors import AssetError, ConfigError, SharedGraspError
 from sharedgrasp.sim import Scene, World
@@ -224,14 +224,7 @@ def box_pick(arm):
         g = scene.robot.gripper
         c = scene.object_centroid("box")
         z = scene.table.top_height_m + 0.08
-        q_pre = dls_ik(arm, side_grasp(np.array([c[0] - 0.12, c[1], z])), arm.q_prefer)
-        q_grasp = dls_ik(arm, side_grasp(np.array([c[0], c[1], z])), q_pre)
-        q_lift = dls_ik(arm, side_grasp(np.array([c[0], c[1], z + 0.10])), q_grasp)
-        move_arm(scene, q_pre, 1.5)
-        move_arm(scene, q_grasp, 1.0)
-        world.step_for(0.3)
-        g.close()
-        world.step_for(1.5)
+        q_lift = grasp_from_the_front(scene, arm, c, z)
         opening = g.opening_m()
         body = scene.objects["box"].body_id
         z0 = scene.object_centroid("box")[2]

@@ -9,7 +9,6 @@ import pytest
 
 from sharedgrasp.config import from_dict
 from sharedgrasp.kinematics.model import ArmModel
-from sharedgrasp.measures import DisturbanceMonitor
 from sharedgrasp.pipeline import RunConfig, Session
 
 
@@ -216,7 +215,6 @@ def test_a_bottle_picked_again_is_watched_for_disturbances_once_put_back():
         placements = [(10.0, object_id)]
         out = control_output("grasping", alpha=0.0)
         released_at = {object_id: 0.0}  # put back long ago
-        session._disturbances = DisturbanceMonitor()  # as a run starts it
         session._monitor_disturbances(20.0, out, placements, released_at)
         T = session.scene.object_pose(object_id)
         T[0, 3] += 0.03

@@ -218,6 +218,21 @@ class PickRecord:
     constraints: int
 
 
+def grasp_from_the_front(scene, arm, p_base_object: np.ndarray, grasp_z_m: float) -> np.ndarray:
+    """Approach the object at ``p_base_object`` from 12 cm in front at height ``grasp_z_m`` and
+    close the gripper on it; returns the configuration 10 cm above the grasp (for the lift)."""
+    x, y = p_base_object[:2]
+    q_pre = dls_ik(arm, side_grasp(np.array([x - 0.12, y, grasp_z_m])), arm.q_prefer)
+    q_grasp = dls_ik(arm, side_grasp(np.array([x, y, grasp_z_m])), q_pre)
+    q_lift = dls_ik(arm, side_grasp(np.array([x, y, grasp_z_m + 0.10])), q_grasp)
+    move_arm(scene, q_pre, 1.5)
+    move_arm(scene, q_grasp, 1.0)
+    scene.world.step_for(0.3)
+    scene.robot.gripper.close()
+    scene.world.step_for(1.5)
+    return q_lift
+
+
 @pytest.fixture(
     scope="module", params=[("single", "bottle_blue"), ("multi", "bottle_1")], ids=["6.0cm", "6.5cm"]
 )
@@ -230,17 +245,7 @@ def pick_and_place(request, arm) -> PickRecord:
         g = scene.robot.gripper
         c = scene.object_centroid(key)
         grasp_z = scene.table.top_height_m + 0.08
-        T_grasp = side_grasp(np.array([c[0], c[1], grasp_z]))
-        T_pre = side_grasp(np.array([c[0] - 0.12, c[1], grasp_z]))
-        T_lift = side_grasp(np.array([c[0], c[1], grasp_z + 0.10]))
-        q_pre = dls_ik(arm, T_pre, arm.q_prefer)
-        q_grasp = dls_ik(arm, T_grasp, q_pre)
-        q_lift = dls_ik(arm, T_lift, q_grasp)
-        move_arm(scene, q_pre, 1.5)
-        move_arm(scene, q_grasp, 1.0)
-        world.step_for(0.3)
-        g.close()
-        world.step_for(1.5)
+        q_lift = grasp_from_the_front(scene, arm, c, grasp_z)
         opening = g.opening_m()
         forces = g.contact_force_n(bottle.body_id)
         holding = g.is_holding(bottle.body_id)

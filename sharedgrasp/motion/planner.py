@@ -253,11 +253,11 @@ class JointPlanner:
         """Shortcut the path until it stops getting shorter, then drop redundant vertices.
 
         Not OMPL's ``simplifySolution``: that also smooths with B-splines, which adds vertices,
-        and the motion is timed rest to rest per segment, so every vertex is a stop. Measured on
-        12 takeover queries recorded in default runs (seeds 102, 103, 113, 119): the default spent
-        43,230 state checks and 2.3 s simplifying, these rounds 11,531 checks and 0.64 s, and the
-        timed motions came out 17 % shorter (47.1 s against 56.8 s in all). Deterministic: the
-        shortcuts draw from OMPL's generator, seeded per query."""
+        and the motion is timed rest to rest per segment, so every vertex is a stop. Measured by
+        ``benchmarks/bench_motion.py::test_rrt_connect_path_simplifiers`` (8 seeded blocked
+        queries, both simplifiers on the same RRT-Connect paths): 17,234 state checks against
+        42,017, and timed motions of 28.1 s against 30.8 s in all. Deterministic: the shortcuts
+        draw from OMPL's generator, seeded per query."""
         best = math.inf
         for _ in range(SIMPLIFY_ROUNDS):
             simplifier.reduceVertices(path)

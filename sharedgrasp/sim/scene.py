@@ -10,6 +10,7 @@ the object frame: origin at the centre of the object's bottom face, z along its 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -341,6 +342,11 @@ class Box:
         c = (self.inner_min_m + self.inner_max_m) / 2
         return np.array([c[0], c[1], self.inner_min_m[2]])
 
+    def above_inside(self, p_base: np.ndarray) -> bool:
+        """Whether ``p_base`` (x, y first) lies over the inside of the box, between its walls."""
+        xy = np.asarray(p_base, dtype=float)[:2]
+        return bool(np.all(xy >= self.inner_min_m[:2]) and np.all(xy <= self.inner_max_m[:2]))
+
     def contains(self, p_base: np.ndarray, above_rim_m: float = 0.0) -> bool:
         """Whether ``p_base`` lies between the walls, above the floor and at most ``above_rim_m``
         over the rim (an object lying on others in a full box pokes out of it)."""
@@ -543,6 +549,10 @@ class Scene:
         """Ground-truth axis (bottom to cap) in the base frame, shape (3,), unit length."""
         obj = self._object(object_id)
         return self.object_pose(object_id)[:3, :3] @ obj.model.axis_object
+
+    def object_tilt_deg(self, object_id: str) -> float:
+        """Angle of the object's axis from the vertical [deg] (90: lying on its side)."""
+        return math.degrees(math.acos(float(np.clip(self.object_axis(object_id)[2], -1.0, 1.0))))
 
     def object_speed(self, object_id: str) -> float:
         """Linear speed of the object's centre of mass [m/s]."""

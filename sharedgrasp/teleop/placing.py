@@ -90,7 +90,7 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
     lo, hi = _aabb(scene.objects[held].body_id, scene.client)
     centre_xy = (lo[:2] + hi[:2]) / 2
     box = scene.box
-    over_box = bool(np.all(centre_xy >= box.inner_min_m[:2]) and np.all(centre_xy <= box.inner_max_m[:2]))
+    over_box = box.above_inside(centre_xy)
     support_z = float(box.inner_min_m[2]) if over_box else float(scene.table.top_height_m)
     for oid, obj in scene.objects.items():
         if oid == held:
