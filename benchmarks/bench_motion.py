@@ -45,6 +45,30 @@ def test_world_collision_check(benchmark, world, configs):
     benchmark(lambda: world.in_collision(next(it)))
 
 
+def test_broad_phase_managers(benchmark, world, configs):
+    """The world's broad phase (coal's naive manager) against the dynamic AABB tree on the same
+    pairs, margins and configurations: same answers; per-query times side by side."""
+    import time
+
+    import pinocchio as pin
+
+    data = world.pair_data(margin_m=world.clearance_m)
+    kin = world.model.createData()
+    managers = {
+        name: getattr(pin, f"BroadPhaseManager_{name}CollisionManager")(world.model, world.geom_model, data)
+        for name in ("Naive", "DynamicAABBTree")
+    }
+    answers, per_query_us = {}, {}
+    for name, manager in managers.items():
+        t0 = time.perf_counter()
+        answers[name] = [pin.computeCollisions(world.model, kin, manager, q, True) for q in configs]
+        per_query_us[name] = 1e6 * (time.perf_counter() - t0) / len(configs)
+    print(f"\nper query [us]: {per_query_us}; in collision: {sum(answers['Naive'])} of {len(configs)}")
+    assert answers["Naive"] == answers["DynamicAABBTree"]
+    it = iter(np.tile(configs, (1000, 1)))
+    benchmark(lambda: pin.computeCollisions(world.model, kin, managers["Naive"], next(it), True))
+
+
 def test_world_nearest_distance(benchmark, world, configs):
     it = iter(np.tile(configs, (1000, 1)))
     benchmark(lambda: world.proximity(next(it)))
@@ -102,8 +126,10 @@ def test_planner_straight_line(benchmark, arm, world):
 
 
 def test_planner_rrt_connect_round_a_block(benchmark, arm):
+    """A 4 cm block at the hand's position halfway along the straight joint line (19 cm from the
+    goal's hand position: the goal itself keeps the clearance)."""
     q_a = arm.q_prefer.copy()
-    q_b = q_a + np.array([0.6, 0, 0, -0.3, 0, 0, 0])
+    q_b = q_a + np.array([0.8, 0, 0, -0.4, 0, 0, 0])
     block = Obstacle.box("block", (0.04, 0.04, 0.04), arm.fk((q_a + q_b) / 2)[:3, 3])
     world = CollisionWorld(arm, [Obstacle.box("table", (0.8, 1.2, 0.04), (0.8, 0.0, 0.18)), block])
     planner = JointPlanner(world, seed=0)

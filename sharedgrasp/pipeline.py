@@ -313,6 +313,7 @@ class Session:
             observe_control=lambda t_s: ControlView.of(self.controller),
             observe_gripper=lambda t_s: self.robot.gripper.opening_m(),
             observe_place=lambda t_s: place_view_in_scene(self.scene, self._observe_ee(t_s)[:3, 3]),
+            observe_object=self._observe_object,
         )
         if config.faults.device_faults:
             self.device = FaultyDevice(self.device, config.faults, seed)
@@ -332,6 +333,8 @@ class Session:
                 pregrasp_offset_m=self.config.controller.pregrasp_offset_m,
                 lift_m=self.config.controller.lift_height_m,
                 select=task.number,
+                target=task.name,
+                p_base_target=self.scene.object_pose(task.name)[:3, 3],
             )
         return goals
 
@@ -650,6 +653,10 @@ class Session:
 
     def _observe_ee(self, t_s: float) -> np.ndarray:
         return self.robot.link_pose(self.arm.ee_frame)
+
+    def _observe_object(self, t_s: float, name: str) -> np.ndarray | None:
+        """Where the view shows object ``name`` [m] (base frame); None if it is not in the scene."""
+        return self.scene.object_pose(name)[:3, 3] if name in self.scene.objects else None
 
     def close(self) -> None:
         self.world.close()

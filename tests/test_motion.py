@@ -88,6 +88,51 @@ def test_clearance_is_a_margin_and_pairs_can_be_switched_off(arm):
     assert touching.contact_check()(q) and not touching.contact_check(ignore=("table",))(q)
 
 
+def test_every_yes_no_query_agrees_with_the_nearest_distance(arm):
+    """The broad phase prunes, never decides: on configurations along joint lines through a
+    scene with bottles, each check says "collides" exactly when some pair it checks is nearer
+    than its margin (every pair's distance computed without a broad phase), with and without
+    the validation of q."""
+    import pinocchio as pin
+
+    bottles = []
+    for i in range(3):
+        T = np.eye(4)
+        T[:3, 3] = [0.6 + 0.08 * i, -0.1 * i, 0.5]
+        bottles.append(Obstacle.cylinder(f"bottle_{i}", 0.033, 0.22, T))
+    world = CollisionWorld(arm, [_table(top_z=0.5), *bottles], clearance_m=0.01)
+    checks = [  # (fast check, validating check, ignore, touch_only, margin)
+        (world.checker(validate=False), world.checker(), (), (), 0.01),
+        (world.contact_check(validate=False), world.contact_check(), (), (), 0.0),
+        (world.checker(touch_only=("bottle_0",), validate=False), None, (), ("bottle_0",), 0.01),
+        (world.contact_check(ignore=("table",), validate=False), None, ("table",), (), 0.0),
+    ]
+    every_pair = world.pair_data()
+    for k in range(len(every_pair.activeCollisionPairs)):
+        every_pair.activateCollisionPair(k)
+    kin = world.model.createData()
+    rng = np.random.default_rng(3)
+    ends = arm.random_q(rng, 40, margin=0.05).reshape(20, 2, 7)
+    near_margin = 0
+    for q_a, q_b in ends:
+        for s in np.linspace(0.0, 1.0, 25):
+            q = q_a + s * (q_b - q_a)
+            pin.computeDistances(world.model, kin, world.geom_model, every_pair, q)
+            d = np.array([r.min_distance for r in every_pair.distanceResults])
+            for fast, checked, ignore, touch, margin in checks:
+                data = world.pair_data(ignore=ignore, touch_only=touch, margin_m=margin)
+                active = np.array(data.activeCollisionPairs, dtype=bool)
+                margins = np.array([req.security_margin for req in data.collisionRequests])
+                slack = (d - margins)[active]
+                if np.min(np.abs(slack)) < 1e-6:
+                    continue  # on a boundary itself
+                assert fast(q) == bool(np.min(slack) < 0.0)
+                if checked is not None:
+                    assert checked(q) == fast(q)
+            near_margin += bool(np.any((d > 0.0) & (d < 0.01)))
+    assert near_margin > 10  # the margin itself was exercised
+
+
 def test_cylinder_from_points_bounds_every_point():
     rng = np.random.default_rng(0)
     theta = rng.uniform(0, 2 * np.pi, 500)

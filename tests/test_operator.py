@@ -56,9 +56,11 @@ class PerfectPlant:
             self.T = self.mapper.map(sample.p_tracker_controller, sample.q_tracker_controller)
 
 
-def make(goals, *, params=None, seed=0, display="stereo", plant_cls=None, observe_gripper=None):
+def make(
+    goals, *, params=None, seed=0, display="stereo", plant_cls=None, observe_gripper=None, observe_object=None
+):
     """An operator on a plant (``PerfectPlant`` unless given); ``observe_gripper(t)`` is the
-    finger gap it sees, if any."""
+    finger gap it sees, ``observe_object(t, name)`` where it sees an object, if any."""
     mapper = MotionMapper.from_config(MappingConfig())
     mapper.anchor(T_HOME, P_HAND0)
     _, q0 = mapper.inverse(T_HOME)
@@ -74,6 +76,7 @@ def make(goals, *, params=None, seed=0, display="stereo", plant_cls=None, observ
         params=params,
         seed=seed,
         observe_gripper=observe_gripper,
+        observe_object=observe_object,
     )
     return op, plant
 
@@ -497,3 +500,49 @@ def test_an_abandoned_pick_lets_go_goes_home_and_goes_on_with_the_next_pick():
         plant.feed(op.read(t))
         t += 0.01
     assert op.done and op.goal_index == len(goals)
+
+
+def test_an_object_seen_elsewhere_before_the_grasp_is_reached_for_where_it_is():
+    """The bottle slides 5 cm once the pre-grasp is reached: the operator grasps it where it
+    now is (the grasp and the lift move with it, the release and home do not); once the hand
+    holds it, the object moving with the hand moves no goal."""
+    p_bottle = np.array([0.74, -0.07, 0.75])
+    slide = np.array([0.0, 0.05, 0.0])
+    T_grasp = pose(p_bottle + [0.0, 0.0, 0.10])
+    goals = pick_and_place_goals(
+        T_grasp, np.array([0.5, 0.3, 0.95]), T_HOME, select=1, target="bottle", p_base_target=p_bottle
+    )
+    aimed = [g.T_base_ee.copy() for g in goals]
+    state = {"slid": False, "held": False}
+
+    def where(t_s, name):
+        assert name == "bottle"
+        if state["held"]:  # carried: it moves with the hand
+            return plant.T[:3, 3] - [0.0, 0.0, 0.10]
+        return p_bottle + slide if state["slid"] else p_bottle
+
+    op, plant = make(goals, seed=4, observe_object=where)
+    t, at_close = 0.0, None
+    while not op.done and t < 120.0:
+        s = op.read(t)
+        plant.feed(s)
+        state["slid"] = state["slid"] or any(e.kind == "goal_done" and e.goal == 0 for e in op.events)
+        if s.trigger == 1.0 and at_close is None:
+            at_close, state["held"] = plant.T[:3, 3].copy(), True
+        t += 0.01
+    moved = [e for e in op.events if e.kind == "target_moved"]
+    assert op.done and len(moved) == 1 and "5.0 cm" in moved[0].detail
+    for k in (1, 2):  # grasp and lift moved by the slide, orientation kept
+        np.testing.assert_allclose(op.goals[k].T_base_ee[:3, 3], aimed[k][:3, 3] + slide, atol=1e-12)
+        np.testing.assert_allclose(op.goals[k].T_base_ee[:3, :3], aimed[k][:3, :3], atol=1e-12)
+    for k in (3, 4):  # release over the box and home: as planned
+        np.testing.assert_array_equal(op.goals[k].T_base_ee, aimed[k])
+    assert np.linalg.norm(at_close - (T_grasp[:3, 3] + slide)) < 0.02
+    assert np.linalg.norm(at_close - T_grasp[:3, 3]) > 0.03
+
+
+def test_a_goal_aimed_at_an_object_needs_its_name_and_a_finite_position():
+    with pytest.raises(InputError, match="p_base_target"):
+        Goal(T_HOME, p_base_target=np.zeros(3))
+    with pytest.raises(InputError, match="p_base_target"):
+        Goal(T_HOME, target="bottle", p_base_target=[0.0, np.nan, 0.0])

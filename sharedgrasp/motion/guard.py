@@ -28,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from sharedgrasp.errors import ConfigError
-from sharedgrasp.motion.world import CollisionWorld
+from sharedgrasp.motion.world import CollisionWorld, collision_manager
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +99,7 @@ class CollisionGuard:
         self._near = w.pair_data(ignore=self._ignored, margin_m=self.options.influence_m)
         self._dist = w.pair_data(ignore=self._ignored)
         self._active = np.array([bool(a) for a in self._dist.activeCollisionPairs])
-        self._manager = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(w.model, self._geom, self._near)
+        self._manager = collision_manager(w.model, self._geom, self._near)
         self._kin = w.model.createData()
         self._world_geometry_version = id(w.geom_model)
 

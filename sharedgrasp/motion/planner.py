@@ -129,12 +129,14 @@ class JointPlanner:
         if self.world.in_collision(q_goal):
             p = self.world.proximity(q_goal)
             return self._failed(t0, f"goal within {self.world.clearance_m} m of {p.obstacle} ({p.link})")
-        touches = self.world.contact_check(ignore=(target,) if target else ())
+        # The checks of the search's inner loop skip the validation of q: every state is a
+        # float array (7,) within the joint bounds (the ends are checked above).
+        touches = self.world.contact_check(ignore=(target,) if target else (), validate=False)
         if touches(q_start):
             p = self.world.proximity(q_start)
             return self._failed(t0, f"the arm touches {p.obstacle} ({p.link}) at the start")
         near_start = self._near_start(q_start, touches, target)
-        collides = self.world.checker(touch_only=(target,) if target else ())
+        collides = self.world.checker(touch_only=(target,) if target else (), validate=False)
         valid = self._validity(q_start, near_start, collides)
         if self.world.segment_free(q_start, q_goal, res, valid=valid):
             return self._timed(np.array([q_start, q_goal]), "straight", t0, target)
@@ -165,7 +167,7 @@ class JointPlanner:
         (the operator left a finger on it) no deeper than there. Leaving the start the hand must
         not push the target (measured: a planned path from a finger 0.4 mm into the target's
         cylinder went 16 mm in, pushed the bottle 3 cm and its grasp was lost)."""
-        touches_any = self.world.contact_check()
+        touches_any = self.world.contact_check(validate=False)
         if not (target and touches_any(q_start)):
             return touches_any
         depth = self.world.distance_to(target)
@@ -179,10 +181,12 @@ class JointPlanner:
     def _validity(self, q_start: np.ndarray, touches, collides):
         """The state check: ``collides`` (the clearance, the target only untouched) everywhere but
         near the start, where not ``touches`` is enough."""
-        escape = self.options.escape_rad
+        escape, start = self.options.escape_rad, q_start.tolist()
 
         def valid(q: np.ndarray) -> bool:
-            if float(np.max(np.abs(q - q_start))) < escape:
+            # the largest joint distance to the start, on lists: for 7 values a third of numpy's
+            # call overhead, in a check that runs some 10,000 times per blocked query
+            if max(map(abs, map(float.__sub__, q.tolist(), start))) < escape:
                 return not touches(q)
             return not collides(q)
 

@@ -32,6 +32,16 @@ _TORSO_ADJACENT = ("arm_1_link", "arm_2_link")
 FINGER_OPEN_M = 0.045  # each finger at full opening (the robot description's upper limit) [m]
 
 
+def collision_manager(model: pin.Model, geom_model: pin.GeometryModel, data: pin.GeometryData):
+    """The broad phase of every yes/no query of the world: coal's naive manager (each active
+    pair's bounding volumes, then its narrow phase). With the world's ~110 pairs it is the
+    fastest of Pinocchio's managers: measured on 3,000 random configurations of a study scene,
+    13.6 us per query against 33.6 us for the dynamic AABB tree (whose per-query update of every
+    volume costs more than it prunes), 21.7 us for SSaP and 68 us for the plain pair loop, with
+    identical answers on 117,000 configurations along random joint lines."""
+    return pin.BroadPhaseManager_NaiveCollisionManager(model, geom_model, data)
+
+
 @dataclass(frozen=True)
 class Obstacle:
     """A named obstacle: a coal primitive at ``T_base_obstacle`` (4x4) in the robot base frame."""
@@ -174,10 +184,8 @@ class CollisionWorld:
             req.security_margin = self.clearance_m
         self._contact_data = geom.createData()  # only overlapping pairs collide
         self._managers = {
-            True: pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, geom, self.geom_data),
-            False: pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
-                self.model, geom, self._contact_data
-            ),
+            True: collision_manager(self.model, geom, self.geom_data),
+            False: collision_manager(self.model, geom, self._contact_data),
         }
         self.obstacles = {o.name: o for o in obstacles}
         self._pair_obstacle_arr = np.array(self._pair_obstacle)
@@ -235,26 +243,37 @@ class CollisionWorld:
         q = self.arm.check_q(q)
         return bool(pin.computeCollisions(self.model, self.data, self._managers[with_clearance], q, True))
 
-    def contact_check(self, *, ignore: tuple[str, ...] = ()):
+    def contact_check(self, *, ignore: tuple[str, ...] = (), validate: bool = True):
         """A check ``touches(q) -> bool``: whether any enabled pair but those with the obstacles
         ``ignore`` overlaps at ``q`` (no clearance). Its own geometry data: the world's pairs are
-        left as they are."""
-        return self.checker(ignore=ignore, clearance_m=0.0)
+        left as they are (``validate`` as for :meth:`checker`)."""
+        return self.checker(ignore=ignore, clearance_m=0.0, validate=validate)
 
-    def checker(self, *, ignore: tuple[str, ...] = (), touch_only: tuple[str, ...] = (), clearance_m=None):
+    def checker(
+        self,
+        *,
+        ignore: tuple[str, ...] = (),
+        touch_only: tuple[str, ...] = (),
+        clearance_m=None,
+        validate: bool = True,
+    ):
         """A check ``collides(q) -> bool`` with its own geometry data (the world's pairs are left
         as they are): pairs with the obstacles ``ignore`` are off, pairs with ``touch_only`` collide
         only when they overlap, every other enabled pair when closer than ``clearance_m`` (the
-        world's clearance by default)."""
+        world's clearance by default). ``validate=False`` skips the check of ``q``'s shape and
+        values, for a planner's inner loop whose states are float arrays (7,) within the bounds."""
         margin = self.clearance_m if clearance_m is None else float(clearance_m)
         data = self.pair_data(ignore=ignore, touch_only=touch_only, margin_m=margin)
-        manager = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom_model, data)
-        model, kin = self.model, self.model.createData()
+        manager = collision_manager(self.model, self.geom_model, data)
+        model, kin, check_q = self.model, self.model.createData(), self.arm.check_q
 
         def collides(q: np.ndarray) -> bool:
-            return bool(pin.computeCollisions(model, kin, manager, self.arm.check_q(q), True))
+            return bool(pin.computeCollisions(model, kin, manager, check_q(q), True))
 
-        return collides
+        def collides_unvalidated(q: np.ndarray) -> bool:
+            return pin.computeCollisions(model, kin, manager, q, True)
+
+        return collides if validate else collides_unvalidated
 
     def pair_data(
         self, *, ignore: tuple[str, ...] = (), touch_only: tuple[str, ...] = (), margin_m: float = 0.0

@@ -31,6 +31,12 @@ class Goal:
         The goal starts a new task phase: mental preparation instead of a reaction time.
     label : str
         Name for logs.
+    target : str
+        The object the goal is aimed at ("" for none), e.g. the pre-grasp, grasp and lift of a
+        pick: an operator that sees this object has moved before it holds it moves the goal
+        with it.
+    p_base_target : ndarray, shape (3,), or None
+        Where ``target`` stood when the goal was aimed [m] (its pose's origin, base frame).
     """
 
     T_base_ee: np.ndarray
@@ -41,11 +47,22 @@ class Goal:
     select: int | None = None
     new_phase: bool = False
     label: str = ""
+    target: str = ""
+    p_base_target: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         T = check_pose(self.T_base_ee, "Goal.T_base_ee").copy()
         T.setflags(write=False)
         object.__setattr__(self, "T_base_ee", T)
+        if self.p_base_target is not None:
+            p = np.array(self.p_base_target, dtype=float)
+            if p.shape != (3,) or not np.isfinite(p).all() or not self.target:
+                raise InputError(
+                    f"Goal.p_base_target must be a finite position (3,) [m] of a named target, "
+                    f"got {self.p_base_target!r} for target {self.target!r}"
+                )
+            p.setflags(write=False)
+            object.__setattr__(self, "p_base_target", p)
         if self.gripper not in (None, "close", "open"):
             raise InputError(f"Goal.gripper must be 'close', 'open' or None, got {self.gripper!r}")
         if not (self.dwell_s >= 0 and self.tol_pos_m > 0 and self.tol_rot_rad > 0):
@@ -77,6 +94,8 @@ def pick_and_place_goals(
     tol_pos_m: float = 0.01,
     tol_rot_rad: float = math.radians(5.0),
     select: int | None = None,
+    target: str = "",
+    p_base_target: np.ndarray | None = None,
 ) -> list[Goal]:
     """The standard pick-and-place task as goals for :class:`SimulatedOperator`.
 
@@ -92,6 +111,9 @@ def pick_and_place_goals(
         Where the grasp frame should be when the gripper opens [m] (above the box).
     T_base_home : ndarray, shape (4, 4)
         Pose to return to.
+    target, p_base_target : str and ndarray, shape (3,)
+        The object picked and where it stands [m]; the pre-grasp, grasp and lift carry them
+        (see :class:`Goal`).
     tol_pos_m : float
         Position tolerance; the default 1 cm keeps a 6 cm bottle inside the 9 cm opening
         (15 mm clearance each side) with a margin.
@@ -108,10 +130,11 @@ def pick_and_place_goals(
     T_drop = T_grasp.copy()
     T_drop[:3, 3] = p_drop
     tol = {"tol_pos_m": tol_pos_m, "tol_rot_rad": tol_rot_rad}
+    aim = {"target": target, "p_base_target": p_base_target}
     return [
-        Goal(T_pre, new_phase=True, select=select, label="pre-grasp", **tol),
-        Goal(T_grasp, gripper="close", dwell_s=close_dwell_s, label="grasp", **tol),
-        Goal(T_lift, new_phase=True, label="lift", **tol),
+        Goal(T_pre, new_phase=True, select=select, label="pre-grasp", **tol, **aim),
+        Goal(T_grasp, gripper="close", dwell_s=close_dwell_s, label="grasp", **tol, **aim),
+        Goal(T_lift, new_phase=True, label="lift", **tol, **aim),
         Goal(T_drop, gripper="open", dwell_s=open_dwell_s, label="over box", **tol),
         Goal(T_home, new_phase=True, label="home", **tol),
     ]

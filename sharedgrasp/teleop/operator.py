@@ -142,6 +142,12 @@ class SimulatedOperator(SharedControlResponse):
         (e.g. ``lambda t: place_view_in_scene(scene, p_base_ee)``). With it the operator lowers
         the object into the box to ``params.release_gap_m`` and lets go once it is still, then
         lifts the hand straight out of the box; without it, it lets go where the release goal is.
+    observe_object : callable ``observe_object(t_s, name) -> p_base_object or None``, optional
+        Where the view shows the named object [m] (its pose's origin, base frame; None when it
+        is not in the scene). With it an operator that sees the object it is about to grasp
+        stand elsewhere than where it aimed (pushed by the fingers, or left where a missed grasp
+        pushed it) aims at where it is (see :meth:`_follow_target`); without it, it keeps
+        reaching for where the object stood.
     """
 
     def __init__(
@@ -161,6 +167,7 @@ class SimulatedOperator(SharedControlResponse):
         observe_control: Callable[[float], ControlView] | None = None,
         observe_gripper: Callable[[float], float] | None = None,
         observe_place: Callable[[float], PlaceView | None] | None = None,
+        observe_object: Callable[[float, str], np.ndarray | None] | None = None,
     ):
         params = params or OperatorParams()
         if stereo_baseline_m is not None:
@@ -220,6 +227,9 @@ class SimulatedOperator(SharedControlResponse):
             raise InputError(f"observe_place must be callable or None, got {observe_place!r}")
         self._observe_place = observe_place
         self._place_obs: LatencyBuffer[PlaceView | None] = LatencyBuffer(self.params.video_latency_s)
+        if observe_object is not None and not callable(observe_object):
+            raise InputError(f"observe_object must be callable or None, got {observe_object!r}")
+        self._observe_object = observe_object
         self._place_step: str | None = None  # None, "lowering", "released", "retreat"
         self._T_over_box: np.ndarray | None = None  # where the lowering started
         self._lowered: tuple[float, float] | None = None  # last lowering: gap seen, drop asked [m]
@@ -429,6 +439,7 @@ class SimulatedOperator(SharedControlResponse):
             # The primary movement is made; the blend now moves the end-effector: no correction.
             self._request_grasp(t)
             return
+        goal = self._follow_target(t, goal)
         # The object to grasp stands at a grasp goal: with one 2-D view, its relative cues.
         T_target = goal.T_base_ee if goal.gripper == "close" else None
         p_target = None if T_target is None else T_target[:3, 3]
@@ -465,6 +476,50 @@ class SimulatedOperator(SharedControlResponse):
             "submovement",
             f"{self._n_sub}: {np.linalg.norm(seg.p1 - seg.p0):.4f} m in {seg.duration:.3f} s",
         )
+
+    def _follow_target(self, t: float, goal: Goal) -> Goal:
+        """``goal``, moved with its object if the object is seen elsewhere than where it was aimed.
+
+        While the hand holds nothing (the trigger released, the robot not holding the object
+        for the operator), an object seen more than the goal's position tolerance (horizontally)
+        from where the goal aimed at it has slid: the operator aims at where it is. Every goal of
+        this pick aimed at the object (pre-grasp, grasp and lift) moves by the same horizontal
+        shift; the grasp keeps its orientation (a side grasp of an upright object stays one).
+        People reach for an object where they see it; the view shows the whole object, and a
+        shift of a centimetre at the table is tens of arcminutes at the operator's viewing
+        distance, far above the visual thresholds for a displacement. An object that fell is the
+        experimenter's (the pick ends, :meth:`abandon_pick`)."""
+        if self._observe_object is None or goal.p_base_target is None:
+            return goal
+        if self._handed_back or self.trigger.value(t) > 0.0:
+            return goal
+        p_seen = self._observe_object(t, goal.target)
+        if p_seen is None:
+            return goal
+        p_seen = _check_vector(p_seen, 3, f"observe_object(t, {goal.target!r})")
+        shift = np.array([*(p_seen[:2] - goal.p_base_target[:2]), 0.0])
+        moved_m = float(np.linalg.norm(shift))
+        if moved_m <= goal.tol_pos_m:
+            return goal
+
+        def moved(g: Goal) -> Goal:
+            if g.target != goal.target or g.p_base_target is None:
+                return g
+            T = g.T_base_ee.copy()
+            T[:3, 3] += shift
+            return dataclasses.replace(g, T_base_ee=T, p_base_target=g.p_base_target + shift)
+
+        first = self._goal_i
+        while first > 0 and self.goals[first].select is None:
+            first -= 1
+        last = self._goal_i + 1
+        while last < len(self.goals) and self.goals[last].select is None:
+            last += 1
+        self.goals[first:last] = [moved(g) for g in self.goals[first:last]]
+        if self._goal_override is not None:
+            self._goal_override = moved(self._goal_override)
+        self._log(t, "target_moved", f"{goal.target}: seen {100 * moved_m:.1f} cm from where it was aimed")
+        return self._goal()
 
     # --- placing ---------------------------------------------------------------------------
 
