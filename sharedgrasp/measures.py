@@ -103,9 +103,12 @@ def poses_from_columns(traj, prefix: str) -> np.ndarray:
     return T
 
 
-def reachable(chain, T_base_ee: np.ndarray, *, samples: int = REACH_SAMPLES, seed: int = 0) -> np.ndarray:
+def reachable(
+    chain, T_base_ee: np.ndarray, *, samples: int = REACH_SAMPLES, seed: int = 0, collision_free=None
+) -> np.ndarray:
     """Whether each pose (N, 4, 4) has an IK solution inside the joint limits, from ``samples``
     seeded random starts (batched C++ IK; a pose it misses from every start counts as out of reach).
+    With ``collision_free(q) -> bool``, only solutions it accepts count.
     """
     T = np.asarray(T_base_ee, dtype=float).reshape(-1, 4, 4)
     if not len(T):
@@ -114,19 +117,25 @@ def reachable(chain, T_base_ee: np.ndarray, *, samples: int = REACH_SAMPLES, see
     lo, hi = chain.lower, chain.upper
     starts = rng.uniform(lo, hi, (len(T) * samples, len(lo)))
     r = chain.ik(np.repeat(T, samples, axis=0), starts, restarts=0, max_iters=200)
-    return r.success.reshape(len(T), samples).any(axis=1)
+    ok = r.success.copy()
+    if collision_free is not None:
+        q = r.q
+        for k in np.flatnonzero(ok):
+            ok[k] = bool(collision_free(q[k]))
+    return ok.reshape(len(T), samples).any(axis=1)
 
 
-def tracking_error(T_cmd, T_ee, states, chain, dt_s: float, *, seed: int = 0) -> dict:
+def tracking_error(T_cmd, T_ee, states, chain, dt_s: float, *, seed: int = 0, collision_free=None) -> dict:
     """Per state, how well the end-effector followed its command.
 
     ``T_cmd``, ``T_ee`` (N, 4, 4) per tick, ``states`` (N,) the machine's state per tick. Gives the
     distributions of the position [m] and rotation [deg] errors (median, 95th percentile,
     maximum), the share of ticks within 1 cm and 5 degrees, and, over the ticks whose command the
-    arm can reach at all (``reachable``; decided every ``REACH_STRIDE_S`` among the ticks off the
-    tolerance, a tick within it being reachable), the share within the tolerance and the share
-    that is within it or has been off it for at most ``FOLLOW_DELAY_S`` (the arm following where
-    it can, allowing it time to get there).
+    arm can reach at all (``reachable``, with ``collision_free(q)`` if given: reachable and
+    collision-free; decided every ``REACH_STRIDE_S`` among the ticks off the tolerance, a tick
+    within it being reachable), the share within the tolerance and the share that is within it
+    or has been off it for at most ``FOLLOW_DELAY_S`` (the arm following where it can, allowing
+    it time to get there).
     """
     states = np.asarray(states)
     e_p = np.linalg.norm(T_cmd[:, :3, 3] - T_ee[:, :3, 3], axis=1)
@@ -139,7 +148,7 @@ def tracking_error(T_cmd, T_ee, states, chain, dt_s: float, *, seed: int = 0) ->
     off = np.flatnonzero(~within)
     stride = max(1, round(REACH_STRIDE_S / dt_s))
     probe = off[(off // stride) != np.concatenate([[-1], off[:-1] // stride])]  # first per window
-    verdict = reachable(chain, T_cmd[probe], seed=seed)
+    verdict = reachable(chain, T_cmd[probe], seed=seed, collision_free=collision_free)
     window = {int(k // stride): bool(v) for k, v in zip(probe, verdict, strict=True)}
     can[off] = [window[int(k // stride)] for k in off]
     # For how many ticks each tick has been off the tolerance (0 when within).

@@ -257,6 +257,7 @@ class Session:
             world = CollisionWorld(
                 self.arm, list(self._fixture_obstacles()), clearance_m=config.planner.clearance_m
             )
+        self._collision_world = world  # what the robot knows of the scene: its motions' and the guard's
         guarded = config.guard.enabled and (self.policy.assists or config.guard.in_direct_control)
         self.guard = CollisionGuard(world, config.guard) if guarded else None
         self.branch = (
@@ -655,8 +656,12 @@ class Session:
         return self.robot.link_pose(self.arm.ee_frame)
 
     def _observe_object(self, t_s: float, name: str) -> np.ndarray | None:
-        """Where the view shows object ``name`` [m] (base frame); None if it is not in the scene."""
-        return self.scene.object_pose(name)[:3, 3] if name in self.scene.objects else None
+        """Where the view shows object ``name`` standing [m] (base frame); None if it is not in
+        the scene or does not stand (leaning more than ``KNOCKED_OVER_TILT_DEG``: the
+        experimenter's to stand up, not the operator's to reach for)."""
+        if name not in self.scene.objects or self.scene.object_tilt_deg(name) > KNOCKED_OVER_TILT_DEG:
+            return None
+        return self.scene.object_pose(name)[:3, 3]
 
     def close(self) -> None:
         self.world.close()
@@ -801,9 +806,14 @@ class Session:
             return {}
         T_cmd = poses_from_columns(traj, "ee_desired")
         T_ee = poses_from_columns(traj, "ee_actual")
+        # A command counts as one the arm could follow when some IK solution of it overlaps
+        # nothing the robot knows of at the end of the run (the table, the box, itself and the
+        # objects it perceived, those carried away into the box removed): a command into the
+        # table, or that puts the hand through a bottle, is held off by the guard, not missed.
+        touches = self._collision_world.contact_check()
         return tracking_error(
             T_cmd, T_ee, np.asarray(traj.column("state")), ArmChain.from_model(self.arm), self.dt_s,
-            seed=self.seed,
+            seed=self.seed, collision_free=lambda q: not touches(q),
         )  # fmt: skip
 
     def _per_object(self, traj: TrajectoryLog, placements: list) -> list[dict]:

@@ -140,6 +140,24 @@ def test_tracking_measure_leaves_out_commands_beyond_reach(arm):
     assert e["within_when_reachable"] is None and e["followed_within_0p3s"] is None
 
 
+def test_tracking_measure_leaves_out_commands_only_reachable_through_an_obstacle(arm):
+    """A command with the hand inside a block is reachable by IK, not collision-free: with the
+    world's contact check it is left out; with the block elsewhere it counts."""
+    from sharedgrasp.motion.world import Obstacle
+
+    chain = ArmChain.from_model(arm)
+    n = 40
+    T_ee = np.repeat(arm.fk(arm.q_prefer)[None], n, axis=0)
+    T_cmd = T_ee.copy()
+    T_cmd[:, 2, 3] -= 0.10  # 10 cm lower, never followed
+    states = np.array(["initial"] * n)
+    for p_block, expected in (([*T_cmd[0, :2, 3], T_cmd[0, 2, 3]], 0.0), ([0.0, 1.0, 0.5], 1.0)):
+        touches = CollisionWorld(arm, [Obstacle.box("block", (0.3, 0.3, 0.02), p_block)]).contact_check()
+        e = tracking_error(T_cmd, T_ee, states, chain, DT_S, collision_free=lambda q, t=touches: not t(q))
+        assert e["initial"]["reachable"] == expected
+    assert tracking_error(T_cmd, T_ee, states, chain, DT_S)["initial"]["reachable"] == 1.0
+
+
 def test_a_moving_command_is_lagged_not_chased(world, stuck):
     q_a, T = stuck
     switch = BranchSwitch(JointPlanner(world, seed=0), seed=0)

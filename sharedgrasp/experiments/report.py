@@ -463,8 +463,9 @@ def _robot_motion_lines(summary: dict) -> list[str]:
     lines += [
         "",
         "Tracking, per state: share of ticks with the end-effector within 1 cm and 5 degrees of its",
-        "command; in brackets, over the ticks whose command the arm can reach at all, the share within",
-        "it or off it for at most 0.3 s (the arm following where it can); branch switches per condition.",
+        "command; in brackets, over the ticks whose command the arm can reach without overlapping",
+        "anything the robot knows of (some IK solution collision-free), the share within it or off it",
+        "for at most 0.3 s (the arm following where it can); branch switches per condition.",
         "",
     ]
     lines += [

@@ -273,7 +273,11 @@ class CollisionWorld:
         def collides_unvalidated(q: np.ndarray) -> bool:
             return pin.computeCollisions(model, kin, manager, q, True)
 
-        return collides if validate else collides_unvalidated
+        check = collides if validate else collides_unvalidated
+        # The manager points into the geometry model and data: the check keeps them alive (the
+        # world itself may go first).
+        check.geometry = (self.geom_model, data)
+        return check
 
     def pair_data(
         self, *, ignore: tuple[str, ...] = (), touch_only: tuple[str, ...] = (), margin_m: float = 0.0

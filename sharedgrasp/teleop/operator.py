@@ -143,8 +143,8 @@ class SimulatedOperator(SharedControlResponse):
         the object into the box to ``params.release_gap_m`` and lets go once it is still, then
         lifts the hand straight out of the box; without it, it lets go where the release goal is.
     observe_object : callable ``observe_object(t_s, name) -> p_base_object or None``, optional
-        Where the view shows the named object [m] (its pose's origin, base frame; None when it
-        is not in the scene). With it an operator that sees the object it is about to grasp
+        Where the view shows the named object standing [m] (its pose's origin, base frame; None
+        when it is not in the scene or has fallen). With it an operator that sees the object it is about to grasp
         stand elsewhere than where it aimed (pushed by the fingers, or left where a missed grasp
         pushed it) aims at where it is (see :meth:`_follow_target`); without it, it keeps
         reaching for where the object stood.
