@@ -59,10 +59,17 @@ def pinocchio_fk_jacobian_c(arm, Q, k):
     return C
 
 
-def test_fk_jacobian_c_kernel(benchmark, arm, chain):
+@pytest.mark.parametrize("threads", [1, 0], ids=["one_thread", "all_cores"])
+def test_fk_jacobian_c_kernel(benchmark, arm, chain, threads):
+    """The batch kernel on one thread and on every core (OpenMP over the batch); same numbers."""
     Q = arm.random_q(np.random.default_rng(1), N_BATCH)
-    benchmark(chain.evaluate, Q, DEFAULT_PENALTY_K)
-    report(benchmark, "kernel FK+J+C per configuration", benchmark.stats["median"] / N_BATCH * 1e6)
+    e = benchmark(chain.evaluate, Q, DEFAULT_PENALTY_K, threads=threads)
+    np.testing.assert_array_equal(e.penalized, chain.evaluate(Q, DEFAULT_PENALTY_K, threads=1).penalized)
+    report(
+        benchmark,
+        f"kernel FK+J+C per configuration, threads={threads or 'all'}",
+        benchmark.stats["median"] / N_BATCH * 1e6,
+    )
 
 
 def test_c_only_kernel(benchmark, arm, chain):

@@ -10,6 +10,12 @@
 #include <stdexcept>
 #include <vector>
 
+#ifdef _OPENMP
+#include <omp.h>
+#else
+inline int omp_get_max_threads() { return 1; }
+#endif
+
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -474,12 +480,16 @@ void ArmChain::penalty_batch(const Eigen::Ref<const ConfigBatch>& Q, double k,
 void ArmChain::evaluate_batch(const Eigen::Ref<const ConfigBatch>& Q, double k,
                               Eigen::Ref<PoseBatch> T_out, Eigen::Ref<JacobianBatch> J_out,
                               Eigen::Ref<ScalarBatch> M_out, Eigen::Ref<ScalarBatch> P_out,
-                              Eigen::Ref<ScalarBatch> C_out) const {
+                              Eigen::Ref<ScalarBatch> C_out, int threads) const {
   const bool want_T = T_out.rows() > 0;
   const bool want_J = J_out.rows() > 0;
-  Pose T;
-  Jacobian J;
-  for (Eigen::Index i = 0; i < Q.rows(); ++i) {
+  const Eigen::Index n = Q.rows();
+  const int n_threads = threads > 0 ? threads : omp_get_max_threads();
+#pragma omp parallel for schedule(static) \
+    num_threads(n_threads) if (n >= kParallelBatch && n_threads > 1)
+  for (Eigen::Index i = 0; i < n; ++i) {
+    Pose T;
+    Jacobian J;
     const Config q = Q.row(i).transpose();
     forward(q, &T, &J);
     const double M = manipulability(J);

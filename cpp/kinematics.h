@@ -155,9 +155,13 @@ class ArmChain {
   void penalty_batch(const Eigen::Ref<const ConfigBatch>& Q, double k,
                      Eigen::Ref<ScalarBatch> P_out) const;
   // FK, Jacobian and C = P M in one pass; T_out and J_out may be empty (0 rows) to skip them.
+  // Batches of at least kParallelBatch rows are split over `threads` OpenMP threads (0: all
+  // cores); each row is computed alone, so the result does not depend on the thread count.
+  static constexpr Eigen::Index kParallelBatch = 4096;
   void evaluate_batch(const Eigen::Ref<const ConfigBatch>& Q, double k, Eigen::Ref<PoseBatch> T_out,
                       Eigen::Ref<JacobianBatch> J_out, Eigen::Ref<ScalarBatch> M_out,
-                      Eigen::Ref<ScalarBatch> P_out, Eigen::Ref<ScalarBatch> C_out) const;
+                      Eigen::Ref<ScalarBatch> P_out, Eigen::Ref<ScalarBatch> C_out,
+                      int threads = 1) const;
 
   // One seed row per target, or a single row used for every target.
   IkBatchResult ik_batch(const Eigen::Ref<const PoseBatch>& T_targets,

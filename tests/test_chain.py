@@ -6,6 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sharedgrasp import _core
+from sharedgrasp.errors import InputError
 from sharedgrasp.kinematics.chain import DEFAULT_PENALTY_K, SIMOX_PENALTY_K, ArmChain
 
 TOL_POS_M = 1e-3
@@ -182,6 +183,18 @@ def test_penalized_manipulability_is_the_product(arm, chain, configs):
     np.testing.assert_allclose(
         chain.penalized_manipulability(configs, k=3e4), chain.penalty(configs, k=3e4) * e.manipulability
     )
+
+
+def test_a_large_batch_gives_the_same_numbers_on_every_thread_count(arm, chain):
+    """Above the kernel's parallel threshold (4096 rows) the batch is split over threads: the
+    poses, Jacobians and C equal the one-thread evaluation exactly, and match Pinocchio."""
+    Q = arm.random_q(np.random.default_rng(7), 5000)
+    one, every = chain.evaluate(Q, threads=1), chain.evaluate(Q, threads=0)
+    for name in ("T_base_ee", "jacobian", "manipulability", "penalty", "penalized"):
+        np.testing.assert_array_equal(getattr(every, name), getattr(one, name))
+    np.testing.assert_allclose(every.T_base_ee[4321], arm.fk(Q[4321]), atol=1e-12)
+    with pytest.raises(InputError, match="threads"):
+        chain.evaluate(Q[:2], threads=-1)
 
 
 # --- inverse kinematics ------------------------------------------------------------------------

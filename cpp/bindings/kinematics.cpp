@@ -182,8 +182,11 @@ struct Evaluation {
 };
 
 Evaluation evaluate(const kin::ArmChain& chain, const py::object& Q_obj, double k, bool with_pose,
-                    bool with_jacobian) {
+                    bool with_jacobian, int threads) {
   check_k(k);
+  if (threads < 0) {
+    throw py::value_error("threads must be >= 0 (0: all cores), got " + std::to_string(threads));
+  }
   const Array Q = checked(Q_obj, "Q", {-1, kin::kDof});
   const py::ssize_t n = Q.shape(0);
   py::array_t<double> T({with_pose ? n : 0, py::ssize_t{4}, py::ssize_t{4}});
@@ -195,7 +198,7 @@ Evaluation evaluate(const kin::ArmChain& chain, const py::object& Q_obj, double 
     Eigen::Map<Eigen::VectorXd> M_map(M.mutable_data(), n), P_map(P.mutable_data(), n),
         C_map(C.mutable_data(), n);
     py::gil_scoped_release release;
-    chain.evaluate_batch(config_map(Q), k, T_map, J_map, M_map, P_map, C_map);
+    chain.evaluate_batch(config_map(Q), k, T_map, J_map, M_map, P_map, C_map, threads);
   }
   return {with_pose ? py::object(T) : py::none(), with_jacobian ? py::object(J) : py::none(), M, P,
           C};
@@ -423,9 +426,12 @@ void define_kinematics(py::module_& m) {
       .def(
           "evaluate",
           [](const kin::ArmChain& c, const py::object& Q, double k, bool with_pose,
-             bool with_jacobian) { return evaluate(c, Q, k, with_pose, with_jacobian); },
+             bool with_jacobian,
+             int threads) { return evaluate(c, Q, k, with_pose, with_jacobian, threads); },
           py::arg("Q"), py::arg("k"), py::arg("with_pose") = true, py::arg("with_jacobian") = true,
-          "FK (N, 4, 4), Jacobian (N, 6, 7), M, P and C (N,) of Q (N, 7) float64.")
+          py::arg("threads") = 1,
+          "FK (N, 4, 4), Jacobian (N, 6, 7), M, P and C (N,) of Q (N, 7) float64; batches of "
+          "4096 rows or more over `threads` OpenMP threads (0: all cores).")
       .def(
           "track",
           [](const kin::ArmChain& c, const py::object& q0_obj, const py::object& T_obj,

@@ -204,10 +204,14 @@ class ArmChain:
         """The chain of ``arm`` (its :attr:`ArmModel.chain_parameters`)."""
         return cls(**arm.chain_parameters)
 
-    def evaluate(self, Q, k: float = DEFAULT_PENALTY_K) -> ChainEvaluation:
-        """FK, Jacobian, M (eq. 8), P (eq. 9) and C (eq. 10) of ``Q`` (N, 7) [rad] in one pass."""
+    def evaluate(self, Q, k: float = DEFAULT_PENALTY_K, *, threads: int = 0) -> ChainEvaluation:
+        """FK, Jacobian, M (eq. 8), P (eq. 9) and C (eq. 10) of ``Q`` (N, 7) [rad] in one pass.
+
+        A batch of 4096 configurations or more is split over ``threads`` OpenMP threads (0: all
+        cores; 1 inside processes that already share the cores); the result does not depend on it.
+        """
         Q, _ = _configs(Q)
-        e = self._chain.evaluate(Q, _positive(k, "k"), True, True)
+        e = self._chain.evaluate(Q, _positive(k, "k"), True, True, _count(threads, "threads", 1024))
         return ChainEvaluation(e.T_base_ee, e.jacobian, e.manipulability, e.penalty, e.penalized)
 
     def _scalars(self, Q, k: float):
