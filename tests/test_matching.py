@@ -36,30 +36,32 @@ def _bottle(name, rng):
     return revolve(bottle_profile(d, h), rng, 0.001)
 
 
-@pytest.fixture(scope="module")
-def library():
-    """Templates captured like the builder does: each bottle alone at (0.74, -0.07), one view."""
-    rng = np.random.default_rng(100)
+def _captured(name, surface, colour, rng):
+    """A template captured like the builder does: the object alone at (0.74, -0.07), one view."""
     T_camera = np.eye(4)
     T_camera[:3, 3] = CAMERA_POSITION_BASE
-    templates = []
-    for name in PAPER_BOTTLES:
-        points, colours = _scene(rng, [(_bottle(name, rng), pose((0.74, -0.07)), PAPER_BOTTLES[name][3])])
-        seg = Segmenter().segment(points, colours)
-        (cluster,) = seg.clusters
-        axis = estimate_axis(cluster.points_base, direction_base=seg.plane_base[:3])
-        templates.append(
-            template_from_capture(
-                name,
-                cluster.points_base,
-                axis_point_base=axis.point_base,
-                axis_direction_base=axis.direction_base,
-                plane_base=seg.plane_base,
-                T_base_camera=T_camera,
-                voxel_size_m=0.003,
-            )
-        )
-    return TemplateLibrary(templates)
+    points, colours = _scene(rng, [(surface, pose((0.74, -0.07)), colour)])
+    seg = Segmenter().segment(points, colours)
+    (cluster,) = seg.clusters
+    axis = estimate_axis(cluster.points_base, direction_base=seg.plane_base[:3])
+    return template_from_capture(
+        name,
+        cluster.points_base,
+        axis_point_base=axis.point_base,
+        axis_direction_base=axis.direction_base,
+        plane_base=seg.plane_base,
+        T_base_camera=T_camera,
+        voxel_size_m=0.003,
+    )
+
+
+@pytest.fixture(scope="module")
+def library():
+    """The three paper bottles, each captured alone."""
+    rng = np.random.default_rng(100)
+    return TemplateLibrary(
+        [_captured(name, _bottle(name, rng), PAPER_BOTTLES[name][3], rng) for name in PAPER_BOTTLES]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +104,29 @@ def test_identifies_and_recovers_pose(matcher, seed):
         assert len(result.completed_points_base) == template.point_count + len(result.observed_points_base)
         assert result.score > 0.8 and result.time_ms > 0
         assert len(result.candidates) == 3
+
+
+def test_templates_shorter_than_the_scan_are_not_registered(library, rng):
+    """A 10 cm tin added to the library: a bottle's scan (20-22 cm tall) never registers it and
+    gets the same match as without it; a scan taller than every template is unmatched with its
+    height in the reason; without a support plane every template is tried."""
+    tin = _captured("tin", revolve(bottle_profile(0.065, 0.10), rng, 0.001), (0.5, 0.5, 0.5), rng)
+    with_tin = TemplateMatcher(TemplateLibrary([*library.templates, tin]))
+    points, colours, _ = bottle_scene(np.random.default_rng(5), ("bottle_blue",))
+    seg = Segmenter().segment(points, colours)
+    (cluster,) = seg.clusters
+    kwargs = {"camera_position_base": CAMERA_POSITION_BASE, "plane_base": seg.plane_base}
+    ours, reference = (
+        with_tin.match(cluster.points_base, **kwargs),
+        TemplateMatcher(library).match(cluster.points_base, **kwargs),
+    )
+    assert "tin" not in [c.template_name for c in ours.candidates]
+    assert ours.template_name == reference.template_name == "bottle_blue"
+    np.testing.assert_array_equal(ours.T_base_object, reference.T_base_object)
+    tall = TemplateMatcher(TemplateLibrary([tin])).match(cluster.points_base, **kwargs)
+    assert not tall.matched and "taller than every template" in tall.reason and "10." in tall.reason
+    no_plane = with_tin.match(cluster.points_base, camera_position_base=CAMERA_POSITION_BASE)
+    assert "tin" in [c.template_name for c in no_plane.candidates]
 
 
 def test_without_support_plane_still_matches_pose(matcher, rng):

@@ -84,6 +84,12 @@ class MatchingConfig:
     size_tolerance_m: float = 0.003
     size_sigma_m: float = 0.001
     ambiguity_margin: float = 0.002
+    # Templates too short for the scan are not registered at all: with a support plane, a scan
+    # whose top (the 99th percentile of its points' heights above the plane) stands more than
+    # ``height_margin_m`` above a template's height cannot be that object standing on the plane
+    # (the margin: a few times the Xtion's axial noise at 1 m, plus the scan voxel). A bottle's
+    # scan then skips the mug, bowl, box, can, block and tool and their yaw searches.
+    height_margin_m: float = 0.02
 
     def validate(self) -> None:
         for name in (
@@ -92,6 +98,7 @@ class MatchingConfig:
             "support_sigma_m",
             "feature_voxel_m",
             "feature_radius_m",
+            "height_margin_m",
         ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -248,8 +255,16 @@ class TemplateMatcher:
         except PerceptionError as exc:
             log.debug("no axis from the cap (%s); coarse alignment from the centroid", exc)
             axis = None
+        tried, top_m = self._tall_enough(scan, plane_base)
+        if not tried:
+            tallest = max(p.template.height_m for p in self._prepared)
+            return self._unmatched(
+                observed, axis, (), t0,
+                f"the object stands {100 * top_m:.1f} cm above the table, taller than every template "
+                f"(the tallest: {100 * tallest:.1f} cm)",
+            )  # fmt: skip
         candidates = []
-        for prepared in self._prepared:
+        for prepared in tried:
             T_init = self._coarse(prepared, scan, axis, camera)
             # The coarse ICP stages are needed only when the start is not the cap's axis.
             coarse_stages = axis is None or self.config.method == "feature"
@@ -286,6 +301,16 @@ class TemplateMatcher:
             margin=margin,
             ambiguous=margin < self.config.ambiguity_margin,
         )
+
+    def _tall_enough(self, scan: np.ndarray, plane_base: np.ndarray | None):
+        """The templates the scan may be (see ``MatchingConfig.height_margin_m``) and the scan's
+        top above the plane [m] (nan without a plane: every template is tried)."""
+        if plane_base is None:
+            return list(self._prepared), math.nan
+        plane = np.asarray(plane_base, dtype=float)
+        top_m = float(np.percentile(scan @ plane[:3] + plane[3], 99))
+        limit = top_m - self.config.height_margin_m
+        return [p for p in self._prepared if p.template.height_m >= limit], top_m
 
     def _size_scored(self, candidate: MatchCandidate, axis: AxisEstimate) -> MatchCandidate:
         """The candidate with the size term of :class:`MatchingConfig` applied (symmetric templates)."""
