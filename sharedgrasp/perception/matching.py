@@ -172,15 +172,27 @@ class CompensationResult:
 @dataclass
 class _PreparedTemplate:
     template: Template
-    target: object  # kernels.IcpTarget
     features: object | None = None  # open3d FPFH features (feature method only)
     feature_cloud: object | None = None
+    _target: object | None = None
+
+    @property
+    def target(self):
+        """The template's ICP target (normals and neighbour grid, ``kernels.IcpTarget``), built
+        the first time the template is registered: a scan skips the templates shorter than it,
+        so most sessions never build most of them (about 23 ms each)."""
+        if self._target is None:
+            from sharedgrasp.perception import kernels
+
+            self._target = kernels.IcpTarget(self.template.points_object, self.template.normals_object)
+        return self._target
 
 
 class TemplateMatcher:
     """Matches object clouds against a :class:`TemplateLibrary` (the inner loop of Algorithm 1).
 
-    Everything on the template side (normals, neighbour grid, features) is built once here.
+    Everything on the template side (normals, neighbour grid, features) is built once: the
+    features here, each template's ICP target when it is first registered.
     """
 
     def __init__(self, library: TemplateLibrary, config: MatchingConfig | None = None):
@@ -193,8 +205,7 @@ class TemplateMatcher:
         self.library = library
         self._prepared = []
         for template in library:
-            target = kernels.IcpTarget(template.points_object, template.normals_object)
-            prepared = _PreparedTemplate(template, target)
+            prepared = _PreparedTemplate(template)
             if self.config.method == "feature":
                 prepared.feature_cloud, prepared.features = self._fpfh(
                     template.points_object, template.normals_object
