@@ -450,9 +450,11 @@ class SimulatedOperator(SharedControlResponse):
         R_err = goal.T_base_ee[:3, :3] @ T_seen[:3, :3].T
         e_rot = matrix_rotvec(R_err)
         pos_ok, rot_ok = self._judge_errors(t, goal, T_seen, e_pos, e_rot)
-        if not pos_ok and self._unfollowed[0] >= self.params.unfollowed_corrections:
+        # An accepted part (the robot did not follow it) is not corrected any more, also when a
+        # correction of the other part is still made: correcting it again winds the hand up.
+        if self._unfollowed[0] >= self.params.unfollowed_corrections:
             e_pos = np.zeros(3)
-        if not rot_ok and self._unfollowed[1] >= self.params.unfollowed_corrections:
+        if self._unfollowed[1] >= self.params.unfollowed_corrections:
             R_err = np.eye(3)
         if pos_ok and rot_ok:
             self._log(t, "reached", f"{goal.label}: {self._n_sub} sub-movements")
