@@ -546,3 +546,34 @@ def test_a_goal_aimed_at_an_object_needs_its_name_and_a_finite_position():
         Goal(T_HOME, p_base_target=np.zeros(3))
     with pytest.raises(InputError, match="p_base_target"):
         Goal(T_HOME, target="bottle", p_base_target=[0.0, np.nan, 0.0])
+
+
+class HeldPositionPlant(PerfectPlant):
+    """The end-effector keeps its position (an arm held off an obstacle) and turns by 60 % of
+    the hand's turn from its start (a wrist that follows each correction, short of the goal)."""
+
+    def feed(self, sample) -> None:
+        if sample.tracking_valid:
+            if not hasattr(self, "R_start"):
+                self.R_start = self.T[:3, :3].copy()
+            R_cmd = self.mapper.map(sample.p_tracker_controller, sample.q_tracker_controller)[:3, :3]
+            turn = 0.6 * Rotation.from_matrix(R_cmd @ self.R_start.T).as_rotvec()
+            self.T = self.T.copy()
+            self.T[:3, :3] = Rotation.from_rotvec(turn).as_matrix() @ self.R_start
+
+
+def test_an_accepted_position_is_not_corrected_again_with_the_orientation():
+    """The arm does not follow the position; the wrist follows each correction short of the
+    goal. The operator accepts the position and goes on correcting the orientation, without
+    the position error: the hand moves at most (corrections before acceptance + 1) times the
+    distance, however many orientation corrections follow."""
+    T_goal = pose([0.55, -0.05, 0.75], Rotation.from_rotvec([0.0, 0.0, 2.5]))
+    op, plant = make([Goal(T_goal)], seed=6, plant_cls=HeldPositionPlant)
+    samples = run(op, plant, t_end=60.0)
+    kinds = [(e.kind, e.detail) for e in op.events]
+    i_accept = next(i for i, (k, d) in enumerate(kinds) if k == "accepted" and "position" in d)
+    assert any(k == "submovement" for k, _ in kinds[i_accept:])  # orientation corrections after it
+    assert not any(k == "accepted" and "orientation" in d for k, d in kinds)  # the wrist follows
+    distance = np.linalg.norm(T_goal[:3, 3] - T_HOME[:3, 3])
+    wound = np.linalg.norm(samples[-1].p_tracker_controller - samples[0].p_tracker_controller)
+    assert wound < (op.params.unfollowed_corrections + 1) * distance + 0.05
