@@ -182,3 +182,28 @@ def bottle_scene(
     surfaces.extend(extra or [])
     points, colours = render(surfaces, rng, noise=noise)
     return points, colours, poses
+
+
+def captured_template(name: str, points: np.ndarray, colours: np.ndarray, voxel_size_m: float = 0.003):
+    """``(template, cluster)``: the template the builder makes of a one-object scene cloud seen
+    from :data:`CAMERA_POSITION_BASE` (segmented, its axis fitted from the cap, captured), and the
+    object's segmented cluster."""
+    from sharedgrasp.perception.axis import estimate_axis
+    from sharedgrasp.perception.library import template_from_capture
+    from sharedgrasp.perception.segmentation import Segmenter
+
+    seg = Segmenter().segment(points, colours)
+    (cluster,) = seg.clusters
+    axis = estimate_axis(cluster.points_base, direction_base=seg.plane_base[:3])
+    T_camera = np.eye(4)
+    T_camera[:3, 3] = CAMERA_POSITION_BASE
+    template = template_from_capture(
+        name,
+        cluster.points_base,
+        axis_point_base=axis.point_base,
+        axis_direction_base=axis.direction_base,
+        plane_base=seg.plane_base,
+        T_base_camera=T_camera,
+        voxel_size_m=voxel_size_m,
+    )
+    return template, cluster

@@ -4,19 +4,16 @@ import json
 
 import numpy as np
 import pytest
-from synthetic_scenes import CAMERA_POSITION_BASE, PAPER_BOTTLES, TABLE_Z_M, bottle_scene
+from synthetic_scenes import PAPER_BOTTLES, TABLE_Z_M, bottle_scene, captured_template
 
 from sharedgrasp.errors import AssetError, ConfigError, InputError
-from sharedgrasp.perception.axis import estimate_axis
 from sharedgrasp.perception.library import (
     MANIFEST_NAME,
     CapturePose,
     Template,
     TemplateLibrary,
     object_frame,
-    template_from_capture,
 )
-from sharedgrasp.perception.segmentation import Segmenter
 
 
 def _template(name: str, rng, n: int = 200) -> Template:
@@ -159,20 +156,7 @@ def test_object_frame():
 def test_template_from_capture_completes_the_shape(rng):
     """The merged template of a partial bottle covers every side, at the bottle's size, in its own frame."""
     points, colours, poses = bottle_scene(rng, ("bottle_green",))
-    result = Segmenter().segment(points, colours)
-    (cluster,) = result.clusters
-    axis = estimate_axis(cluster.points_base, direction_base=result.plane_base[:3])
-    T_camera = np.eye(4)
-    T_camera[:3, 3] = CAMERA_POSITION_BASE
-    template = template_from_capture(
-        "bottle_green",
-        cluster.points_base,
-        axis_point_base=axis.point_base,
-        axis_direction_base=axis.direction_base,
-        plane_base=result.plane_base,
-        T_base_camera=T_camera,
-        voxel_size_m=0.003,
-    )
+    template, cluster = captured_template("bottle_green", points, colours)
     d, h = PAPER_BOTTLES["bottle_green"][:2]
     assert abs(template.diameter_m - d) < 0.003
     assert abs(template.height_m - h) < 0.005

@@ -8,6 +8,7 @@ from synthetic_scenes import (
     bottle_profile,
     bottle_scene,
     box_surface,
+    captured_template,
     place,
     pose,
     render,
@@ -16,9 +17,8 @@ from synthetic_scenes import (
 )
 
 from sharedgrasp.errors import InputError
-from sharedgrasp.perception.axis import estimate_axis
 from sharedgrasp.perception.compensation import CompensationConfig, PointCloudCompensator
-from sharedgrasp.perception.library import TemplateLibrary, template_from_capture
+from sharedgrasp.perception.library import TemplateLibrary
 from sharedgrasp.perception.matching import MatchingConfig, TemplateMatcher
 from sharedgrasp.perception.segmentation import SegmentationConfig, Segmenter
 
@@ -38,21 +38,7 @@ def _bottle(name, rng):
 
 def _captured(name, surface, colour, rng):
     """A template captured like the builder does: the object alone at (0.74, -0.07), one view."""
-    T_camera = np.eye(4)
-    T_camera[:3, 3] = CAMERA_POSITION_BASE
-    points, colours = _scene(rng, [(surface, pose((0.74, -0.07)), colour)])
-    seg = Segmenter().segment(points, colours)
-    (cluster,) = seg.clusters
-    axis = estimate_axis(cluster.points_base, direction_base=seg.plane_base[:3])
-    return template_from_capture(
-        name,
-        cluster.points_base,
-        axis_point_base=axis.point_base,
-        axis_direction_base=axis.direction_base,
-        plane_base=seg.plane_base,
-        T_base_camera=T_camera,
-        voxel_size_m=0.003,
-    )
+    return captured_template(name, *_scene(rng, [(surface, pose((0.74, -0.07)), colour)]))[0]
 
 
 @pytest.fixture(scope="module")

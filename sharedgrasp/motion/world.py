@@ -34,11 +34,11 @@ FINGER_OPEN_M = 0.045  # each finger at full opening (the robot description's up
 
 def collision_manager(model: pin.Model, geom_model: pin.GeometryModel, data: pin.GeometryData):
     """The broad phase of every yes/no query of the world: coal's naive manager (each active
-    pair's bounding volumes, then its narrow phase). With the world's ~110 pairs it is the
-    fastest of Pinocchio's managers: measured on 3,000 random configurations of a study scene,
-    13.6 us per query against 33.6 us for the dynamic AABB tree (whose per-query update of every
-    volume costs more than it prunes), 21.7 us for SSaP and 68 us for the plain pair loop, with
-    identical answers on 117,000 configurations along random joint lines."""
+    pair's bounding volumes, then its narrow phase). With the world's ~110 pairs it beats the
+    dynamic AABB tree, whose per-query update of every volume costs more than it prunes:
+    ``benchmarks/bench_motion.py::test_broad_phase_managers`` measured 9.9 us against 24.1 us
+    per query on the same configurations, with the same answers. Every check is compared with
+    all pairs' distances in ``tests/test_motion.py``."""
     return pin.BroadPhaseManager_NaiveCollisionManager(model, geom_model, data)
 
 

@@ -144,10 +144,10 @@ class SimulatedOperator(SharedControlResponse):
         lifts the hand straight out of the box; without it, it lets go where the release goal is.
     observe_object : callable ``observe_object(t_s, name) -> p_base_object or None``, optional
         Where the view shows the named object standing [m] (its pose's origin, base frame; None
-        when it is not in the scene or has fallen). With it an operator that sees the object it is about to grasp
-        stand elsewhere than where it aimed (pushed by the fingers, or left where a missed grasp
-        pushed it) aims at where it is (see :meth:`_follow_target`); without it, it keeps
-        reaching for where the object stood.
+        when it is not in the scene or has fallen). With it an operator that sees the object it
+        is about to grasp stand elsewhere than where it aimed (pushed by the fingers, or left
+        where a missed grasp pushed it) aims at where it is (see :meth:`_follow_target`);
+        without it, it keeps reaching for where the object stood.
     """
 
     def __init__(
@@ -283,17 +283,24 @@ class SimulatedOperator(SharedControlResponse):
         (the paper's grasps start with the hand at home)."""
         if self._phase == "done":
             return
-        nxt = next(
-            (i for i in range(self._goal_i + 1, len(self.goals)) if self.goals[i].select is not None),
-            len(self.goals),
-        )
-        home = max(nxt - 1, self._goal_i)
+        home = max(self._pick_goals().stop - 1, self._goal_i)
         self._log(t_s, "pick_abandoned", f"goal {self._goal_i} -> {home}")
         t_go = t_s + self._uniform(self.params.reaction_time_s)
         if self.trigger.value(t_s) > 0.0:
             self.trigger.move_to(t_s, t_go, 0.0)
         self._goal_i = home
         self._start_goal(t_go + self.params.trigger_ramp_s)
+
+    def _pick_goals(self) -> range:
+        """The indices of the current pick's goals: from its first (the goal with a selection)
+        to the next pick's, or the end."""
+        first = self._goal_i
+        while first > 0 and self.goals[first].select is None:
+            first -= 1
+        stop = self._goal_i + 1
+        while stop < len(self.goals) and self.goals[stop].select is None:
+            stop += 1
+        return range(first, stop)
 
     @property
     def done(self) -> bool:
@@ -511,13 +518,8 @@ class SimulatedOperator(SharedControlResponse):
             T[:3, 3] += shift
             return dataclasses.replace(g, T_base_ee=T, p_base_target=g.p_base_target + shift)
 
-        first = self._goal_i
-        while first > 0 and self.goals[first].select is None:
-            first -= 1
-        last = self._goal_i + 1
-        while last < len(self.goals) and self.goals[last].select is None:
-            last += 1
-        self.goals[first:last] = [moved(g) for g in self.goals[first:last]]
+        pick = self._pick_goals()
+        self.goals[pick.start : pick.stop] = [moved(self.goals[i]) for i in pick]
         if self._goal_override is not None:
             self._goal_override = moved(self._goal_override)
         self._log(t, "target_moved", f"{goal.target}: seen {100 * moved_m:.1f} cm from where it was aimed")
