@@ -125,7 +125,61 @@ def reachable(
     return ok.reshape(len(T), samples).any(axis=1)
 
 
-def tracking_error(T_cmd, T_ee, states, chain, dt_s: float, *, seed: int = 0, collision_free=None) -> dict:
+def attainable(
+    chain,
+    T_base_ee: np.ndarray,
+    q_from: np.ndarray,
+    max_change_rad: np.ndarray,
+    *,
+    samples: int = REACH_SAMPLES,
+    seed: int = 0,
+    collision_free=None,
+) -> np.ndarray:
+    """Whether each pose (N, 4, 4) has an IK solution inside the joint limits whose change from
+    ``q_from`` (N, 7) is at most ``max_change_rad`` (7,) on every joint: a solution the arm,
+    starting at ``q_from``, could get to at its velocity limits within the time those changes
+    take. Searched with the batched C++ IK from ``q_from`` and from ``samples`` seeded starts
+    drawn inside that box (IK converges to a solution near its start, so a solution inside the
+    box is found from a start inside it). With ``collision_free(q) -> bool``, only solutions it
+    accepts count.
+    """
+    T = np.asarray(T_base_ee, dtype=float).reshape(-1, 4, 4)
+    q0 = np.asarray(q_from, dtype=float).reshape(len(T), -1)
+    if not len(T):
+        return np.zeros(0, dtype=bool)
+    step = np.asarray(max_change_rad, dtype=float)
+    lo = np.maximum(q0 - step, chain.lower)
+    hi = np.minimum(q0 + step, chain.upper)
+    rng = np.random.default_rng(seed)
+    starts = np.concatenate(
+        [q0[:, None, :], rng.uniform(lo[:, None, :], hi[:, None, :], (len(T), samples, q0.shape[1]))], axis=1
+    )
+    r = chain.ik(
+        np.repeat(T, samples + 1, axis=0), starts.reshape(-1, q0.shape[1]), restarts=0, max_iters=200
+    )
+    q = r.q.reshape(len(T), samples + 1, -1)
+    slack = 1e-6
+    ok = r.success.reshape(len(T), samples + 1) & np.all(
+        (q >= lo[:, None, :] - slack) & (q <= hi[:, None, :] + slack), axis=2
+    )
+    if collision_free is not None:
+        for i, j in zip(*np.nonzero(ok), strict=True):
+            ok[i, j] = bool(collision_free(q[i, j]))
+    return ok.any(axis=1)
+
+
+def tracking_error(
+    T_cmd,
+    T_ee,
+    states,
+    chain,
+    dt_s: float,
+    *,
+    seed: int = 0,
+    collision_free=None,
+    q=None,
+    velocity_limit=None,
+) -> dict:
     """Per state, how well the end-effector followed its command.
 
     ``T_cmd``, ``T_ee`` (N, 4, 4) per tick, ``states`` (N,) the machine's state per tick. Gives the
@@ -136,6 +190,14 @@ def tracking_error(T_cmd, T_ee, states, chain, dt_s: float, *, seed: int = 0, co
     within it being reachable), the share within the tolerance and the share that is within it
     or has been off it for at most ``FOLLOW_DELAY_S`` (the arm following where it can, allowing
     it time to get there).
+
+    With the measured joints ``q`` (N, 7) [rad] and the arm's ``velocity_limit`` (7,) [rad/s],
+    also the share of those followed among the ticks whose command is *attainable*: a tick off
+    the tolerance for longer than ``FOLLOW_DELAY_S`` counts only if an IK solution of its
+    command (collision-free with ``collision_free``) was within ``FOLLOW_DELAY_S`` of joint
+    travel at the velocity limits from where the arm was ``FOLLOW_DELAY_S`` before (``attainable``);
+    one that is not could be followed that fast by no controller of this arm: a wrist that
+    must turn round, or another branch a large joint motion away.
     """
     states = np.asarray(states)
     e_p = np.linalg.norm(T_cmd[:, :3, 3] - T_ee[:, :3, 3], axis=1)
@@ -155,7 +217,21 @@ def tracking_error(T_cmd, T_ee, states, chain, dt_s: float, *, seed: int = 0, co
     off_ticks = np.zeros(len(states), dtype=int)
     for k in range(len(states)):
         off_ticks[k] = 0 if within[k] else (off_ticks[k - 1] if k else 0) + 1
-    followed = off_ticks <= round(FOLLOW_DELAY_S / dt_s)
+    delay = round(FOLLOW_DELAY_S / dt_s)
+    followed = off_ticks <= delay
+    reached = None
+    if q is not None and velocity_limit is not None:
+        reached = _attainable_ticks(
+            chain,
+            T_cmd,
+            np.asarray(q, dtype=float),
+            velocity_limit,
+            ~followed & can,
+            delay,
+            stride,
+            seed,
+            collision_free,
+        )
     out = {}
     for state in dict.fromkeys(states.tolist()):
         m = states == state
@@ -169,4 +245,35 @@ def tracking_error(T_cmd, T_ee, states, chain, dt_s: float, *, seed: int = 0, co
             "within_when_reachable": round(float(np.mean(within[mr])), 4) if mr.any() else None,
             "followed_within_0p3s": round(float(np.mean(followed[mr])), 4) if mr.any() else None,
         }
+        if reached is not None:
+            ma = mr & reached
+            out[state]["attainable"] = round(float(np.mean(reached[mr])), 4) if mr.any() else None
+            out[state]["followed_when_attainable"] = (
+                round(float(np.mean(followed[ma])), 4) if ma.any() else None
+            )
+    return out
+
+
+def _attainable_ticks(
+    chain, T_cmd, q, velocity_limit, late, delay, stride, seed, collision_free
+) -> np.ndarray:
+    """Per tick, whether its command is attainable (see ``tracking_error``); decided for the
+    ``late`` ticks (off the tolerance for longer than ``delay`` ticks) on the stride of the
+    reachability and held in between, every other tick counting as attainable."""
+    max_change_rad = np.asarray(velocity_limit, dtype=float)[: q.shape[1]] * FOLLOW_DELAY_S
+    out = np.ones(len(T_cmd), dtype=bool)
+    idx = np.flatnonzero(late)
+    if not len(idx):
+        return out
+    probe = idx[(idx // stride) != np.concatenate([[-1], idx[:-1] // stride])]
+    verdict = attainable(
+        chain,
+        T_cmd[probe],
+        q[np.maximum(probe - delay, 0)],
+        max_change_rad,
+        seed=seed,
+        collision_free=collision_free,
+    )
+    window = {int(k // stride): bool(v) for k, v in zip(probe, verdict, strict=True)}
+    out[idx] = [window[int(k // stride)] for k in idx]
     return out

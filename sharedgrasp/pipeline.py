@@ -810,10 +810,14 @@ class Session:
         # nothing the robot knows of at the end of the run (the table, the box, itself and the
         # objects it perceived, those carried away into the box removed): a command into the
         # table, or that puts the hand through a bottle, is held off by the guard, not missed.
+        # A command is attainable when one of those solutions lies within the follow delay of
+        # joint travel at the velocity limits from where the (measured) arm was.
         touches = self._collision_world.contact_check()
+        q_rad = np.column_stack([traj.column(f"q{i + 1}_rad") for i in range(self.arm.nq)])
         return tracking_error(
             T_cmd, T_ee, np.asarray(traj.column("state")), ArmChain.from_model(self.arm), self.dt_s,
-            seed=self.seed, collision_free=lambda q: not touches(q),
+            seed=self.seed, collision_free=lambda q: not touches(q), q=q_rad,
+            velocity_limit=np.asarray(self.arm.model.velocityLimit, dtype=float)[: self.arm.nq],
         )  # fmt: skip
 
     def _per_object(self, traj: TrajectoryLog, placements: list) -> list[dict]:

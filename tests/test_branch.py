@@ -9,7 +9,7 @@ from sharedgrasp.errors import ConfigError
 from sharedgrasp.kinematics.chain import ArmChain
 from sharedgrasp.kinematics.ik import NullSpaceIK
 from sharedgrasp.kinematics.model import ArmModel
-from sharedgrasp.measures import tracking_error
+from sharedgrasp.measures import attainable, tracking_error
 from sharedgrasp.motion.branch import BranchOptions, BranchSwitch
 from sharedgrasp.motion.planner import JointPlanner
 from sharedgrasp.motion.world import CollisionWorld
@@ -127,6 +127,50 @@ def test_tracking_measure_counts_lag_against_the_follow_delay(arm):
     # Off for ticks 20-69: the first 30 are within the 0.3 s the arm is allowed.
     assert e["followed_within_0p3s"] == pytest.approx(0.8)
     assert e["position_m"]["max"] == pytest.approx(0.02, abs=1e-4)
+
+
+def test_attainable_means_a_solution_within_the_joint_travel_from_where_the_arm_was(arm):
+    """A pose of q_a is attainable from q_a with any travel, from a configuration 0.8 rad away
+    on the elbow only with travel that covers the 0.8 rad (no other solution lies near it)."""
+    chain = ArmChain.from_model(arm)
+    q_a = arm.q_prefer.copy()
+    T = arm.fk(q_a)[None]
+    q_far = q_a.copy()
+    q_far[3] -= 0.8
+    small, large = np.full(7, 0.1), np.full(7, 1.0)
+    assert attainable(chain, T, q_a[None], small)[0]
+    assert attainable(chain, T, q_far[None], large)[0]
+    assert not attainable(chain, T, q_far[None], small)[0]
+    # Deterministic for a seed; only solutions the check accepts count.
+    assert (
+        attainable(chain, T, q_far[None], large, seed=3)[0]
+        == attainable(chain, T, q_far[None], large, seed=3)[0]
+    )
+    assert not attainable(chain, T, q_a[None], large, collision_free=lambda q: False)[0]
+
+
+def test_tracking_measure_counts_only_attainable_commands_when_given_the_joints(arm):
+    """The arm held 0.8 rad away on the elbow for 0.6 s: with the velocity limits the command is
+    attainable within 0.3 s and the late ticks count as misses; with limits a hundred times lower
+    it is not, and they are left out of the attainable share."""
+    chain = ArmChain.from_model(arm)
+    n = 100
+    q_a = arm.q_prefer.copy()
+    q_far = q_a.copy()
+    q_far[3] -= 0.8
+    T_cmd = np.repeat(arm.fk(q_a)[None], n, axis=0)
+    q = np.repeat(q_a[None], n, axis=0)
+    q[20:80] = q_far
+    T_ee = np.array([arm.fk(qk) for qk in q])
+    states = np.array(["initial"] * n)
+    v = np.asarray(arm.model.velocityLimit, dtype=float)[:7]
+    fast = tracking_error(T_cmd, T_ee, states, chain, DT_S, q=q, velocity_limit=v)["initial"]
+    assert fast["followed_within_0p3s"] == pytest.approx(0.7)  # ticks 50-79 are late
+    assert fast["attainable"] == 1.0 and fast["followed_when_attainable"] == pytest.approx(0.7)
+    slow = tracking_error(T_cmd, T_ee, states, chain, DT_S, q=q, velocity_limit=v / 100)["initial"]
+    assert slow["followed_within_0p3s"] == pytest.approx(0.7)
+    assert slow["attainable"] == pytest.approx(0.7) and slow["followed_when_attainable"] == 1.0
+    assert "attainable" not in tracking_error(T_cmd, T_ee, states, chain, DT_S)["initial"]
 
 
 def test_tracking_measure_leaves_out_commands_beyond_reach(arm):

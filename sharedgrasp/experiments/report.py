@@ -221,6 +221,8 @@ def robot_motion(trials: list[TrialResult]) -> dict:
                 "within_1cm_5deg": float(np.mean([e["within_1cm_5deg"] for e in es])),
                 "reachable": _mean_of(es, "reachable"),
                 "followed_within_0p3s": _mean_of(es, "followed_within_0p3s"),
+                "attainable": _mean_of(es, "attainable"),
+                "followed_when_attainable": _mean_of(es, "followed_when_attainable"),
                 "position_p95_m": float(np.median([e["position_m"]["p95"] for e in es])),
                 "rotation_p95_deg": float(np.median([e["rotation_deg"]["p95"] for e in es])),
             }
@@ -465,7 +467,10 @@ def _robot_motion_lines(summary: dict) -> list[str]:
         "Tracking, per state: share of ticks with the end-effector within 1 cm and 5 degrees of its",
         "command; in brackets, over the ticks whose command the arm can reach without overlapping",
         "anything the robot knows of (some IK solution collision-free), the share within it or off it",
-        "for at most 0.3 s (the arm following where it can); branch switches per condition.",
+        "for at most 0.3 s (the arm following where it can), then the same share over the ticks whose",
+        "command was also attainable: within 0.3 s of joint travel at the velocity limits from where",
+        "the arm was 0.3 s before (a command that is not could be followed that fast by no controller",
+        "of this arm); branch switches per condition.",
         "",
     ]
     lines += [
@@ -486,7 +491,10 @@ def _tracking_cell(t: dict | None) -> str:
         return "-"
     cell = f"{100 * t['within_1cm_5deg']:.0f} %"
     if t.get("followed_within_0p3s") is not None:
-        cell += f" ({100 * t['followed_within_0p3s']:.0f} %)"
+        cell += f" ({100 * t['followed_within_0p3s']:.0f} %"
+        if t.get("followed_when_attainable") is not None:
+            cell += f"; {100 * t['followed_when_attainable']:.0f} %"
+        cell += ")"
     return cell
 
 
