@@ -108,7 +108,8 @@ def reachable(
 ) -> np.ndarray:
     """Whether each pose (N, 4, 4) has an IK solution inside the joint limits, from ``samples``
     seeded random starts (batched C++ IK; a pose it misses from every start counts as out of reach).
-    With ``collision_free(q) -> bool``, only solutions it accepts count.
+    With ``collision_free(q) -> bool`` (or a sequence of them, one per pose), only solutions it
+    accepts count.
     """
     T = np.asarray(T_base_ee, dtype=float).reshape(-1, 4, 4)
     if not len(T):
@@ -119,10 +120,21 @@ def reachable(
     r = chain.ik(np.repeat(T, samples, axis=0), starts, restarts=0, max_iters=200)
     ok = r.success.copy()
     if collision_free is not None:
+        check = _per_pose(collision_free, len(T))
         q = r.q
         for k in np.flatnonzero(ok):
-            ok[k] = bool(collision_free(q[k]))
+            ok[k] = bool(check[k // samples](q[k]))
     return ok.reshape(len(T), samples).any(axis=1)
+
+
+def _per_pose(collision_free, n: int) -> list:
+    """One check per pose: ``collision_free`` itself, or its entries when it is a sequence."""
+    if callable(collision_free):
+        return [collision_free] * n
+    checks = list(collision_free)
+    if len(checks) != n:
+        raise InputError(f"collision_free: one check per pose expected ({n}), got {len(checks)}")
+    return checks
 
 
 def attainable(
@@ -140,8 +152,8 @@ def attainable(
     starting at ``q_from``, could get to at its velocity limits within the time those changes
     take. Searched with the batched C++ IK from ``q_from`` and from ``samples`` seeded starts
     drawn inside that box (IK converges to a solution near its start, so a solution inside the
-    box is found from a start inside it). With ``collision_free(q) -> bool``, only solutions it
-    accepts count.
+    box is found from a start inside it). With ``collision_free(q) -> bool`` (or a sequence of
+    them, one per pose), only solutions it accepts count.
     """
     T = np.asarray(T_base_ee, dtype=float).reshape(-1, 4, 4)
     q0 = np.asarray(q_from, dtype=float).reshape(len(T), -1)
@@ -163,8 +175,9 @@ def attainable(
         (q >= lo[:, None, :] - slack) & (q <= hi[:, None, :] + slack), axis=2
     )
     if collision_free is not None:
+        check = _per_pose(collision_free, len(T))
         for i, j in zip(*np.nonzero(ok), strict=True):
-            ok[i, j] = bool(collision_free(q[i, j]))
+            ok[i, j] = bool(check[i](q[i, j]))
     return ok.any(axis=1)
 
 
@@ -177,6 +190,7 @@ def tracking_error(
     *,
     seed: int = 0,
     collision_free=None,
+    collision_free_at=None,
     q=None,
     velocity_limit=None,
 ) -> dict:
@@ -186,7 +200,8 @@ def tracking_error(
     distributions of the position [m] and rotation [deg] errors (median, 95th percentile,
     maximum), the share of ticks within 1 cm and 5 degrees, and, over the ticks whose command the
     arm can reach at all (``reachable``, with ``collision_free(q)`` if given: reachable and
-    collision-free; decided every ``REACH_STRIDE_S`` among the ticks off the tolerance, a tick
+    collision-free, or with ``collision_free_at(tick) -> check`` the check of that tick (the
+    scene changes during a run); decided every ``REACH_STRIDE_S`` among the ticks off the tolerance, a tick
     within it being reachable), the share within the tolerance and the share that is within it
     or has been off it for at most ``FOLLOW_DELAY_S`` (the arm following where it can, allowing
     it time to get there).
@@ -210,7 +225,13 @@ def tracking_error(
     off = np.flatnonzero(~within)
     stride = max(1, round(REACH_STRIDE_S / dt_s))
     probe = off[(off // stride) != np.concatenate([[-1], off[:-1] // stride])]  # first per window
-    verdict = reachable(chain, T_cmd[probe], seed=seed, collision_free=collision_free)
+
+    def checks(ticks: np.ndarray):  # the collision check(s) for the commands of ``ticks``
+        if collision_free_at is None:
+            return collision_free
+        return [collision_free_at(int(k)) for k in ticks]
+
+    verdict = reachable(chain, T_cmd[probe], seed=seed, collision_free=checks(probe))
     window = {int(k // stride): bool(v) for k, v in zip(probe, verdict, strict=True)}
     can[off] = [window[int(k // stride)] for k in off]
     # For how many ticks each tick has been off the tolerance (0 when within).
@@ -230,7 +251,7 @@ def tracking_error(
             delay,
             stride,
             seed,
-            collision_free,
+            checks,
         )
     out = {}
     for state in dict.fromkeys(states.tolist()):
@@ -254,12 +275,11 @@ def tracking_error(
     return out
 
 
-def _attainable_ticks(
-    chain, T_cmd, q, velocity_limit, late, delay, stride, seed, collision_free
-) -> np.ndarray:
+def _attainable_ticks(chain, T_cmd, q, velocity_limit, late, delay, stride, seed, checks) -> np.ndarray:
     """Per tick, whether its command is attainable (see ``tracking_error``); decided for the
     ``late`` ticks (off the tolerance for longer than ``delay`` ticks) on the stride of the
-    reachability and held in between, every other tick counting as attainable."""
+    reachability and held in between, every other tick counting as attainable. ``checks(ticks)``
+    gives the collision check(s) for those ticks' commands."""
     max_change_rad = np.asarray(velocity_limit, dtype=float)[: q.shape[1]] * FOLLOW_DELAY_S
     out = np.ones(len(T_cmd), dtype=bool)
     idx = np.flatnonzero(late)
@@ -272,7 +292,7 @@ def _attainable_ticks(
         q[np.maximum(probe - delay, 0)],
         max_change_rad,
         seed=seed,
-        collision_free=collision_free,
+        collision_free=checks(probe),
     )
     window = {int(k // stride): bool(v) for k, v in zip(probe, verdict, strict=True)}
     out[idx] = [window[int(k // stride)] for k in idx]

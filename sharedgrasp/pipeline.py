@@ -7,6 +7,7 @@ or the time limit passes. It owns no algorithm; each step is one call into its m
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import logging
 import math
@@ -466,6 +467,10 @@ class Session:
         """What the run's monitors record, empty (at construction and when a run starts)."""
         self._disturbances = DisturbanceMonitor()
         self._failed_picks: list[dict] = []  # picks ended by a fall (experiment 1), for the summary
+        # What the guard held the arm off, per tick, for the tracking measure: the collision
+        # world's obstacles from each tick they changed on, and the obstacle excepted per tick.
+        self._scene_log: list[tuple[int, tuple, list[Obstacle]]] = []
+        self._excepted: list[str] = []
         self._awaiting_put_back: set[str] = set()  # fallen objects the experimenter will stand up
         self._q_at_last_check = self.q_cmd.copy()  # the arm command at the previous fall check
         self._releases_over_box: list[tuple[float, str]] = []  # (t, object) let go over the box
@@ -740,6 +745,7 @@ class Session:
             self.world.step_for(self.dt_s)
             t_s = (tick + 1) * self.dt_s
             traj.append(self._row(t_s, sample, est, T_hand, out))
+            self._note_guarded_scene(len(traj) - 1, out.state.value)
             selected = self.controller.selected
             recorder.maybe_capture(t_s, ViewOverlay(selected.number if selected else None, out.state.value))
             if tick % 10 == 0:
@@ -801,22 +807,51 @@ class Session:
         """The scene object the gripper is closing on or holding (robot's grasp or operator's)."""
         return self._object_in_hand(0.1) if out.gripper_close else None
 
+    def _note_guarded_scene(self, tick: int, state: str) -> None:
+        """Keep what the guard holds the arm off at ``tick`` (see ``_start_monitors``)."""
+        obstacles = self._collision_world.obstacles
+        key = tuple((name, id(o)) for name, o in obstacles.items())
+        if not self._scene_log or self._scene_log[-1][1] != key:
+            self._scene_log.append((tick, key, list(obstacles.values())))
+        selected = self.controller.selected
+        excepted = selected is not None and state != "assistance" and self.guard is not None
+        self._excepted.append(selected.obstacle if excepted else "")
+
+    def _collision_free_at(self) -> Callable[[int], Callable[[np.ndarray], bool]]:
+        """Per tick, the check that a configuration overlaps nothing the guard held the arm off
+        then: the collision world as it was at that tick (the objects the robot perceived, moved
+        as it saw them move, those carried away into the box removed), the selected target
+        excepted where the guard excepted it."""
+        world = CollisionWorld(self.arm, [])
+        first_ticks = [k for k, _, _ in self._scene_log]
+        checks: dict[tuple[int, str], Callable[[np.ndarray], bool]] = {}
+
+        def check_at(tick: int) -> Callable[[np.ndarray], bool]:
+            segment = max(0, bisect.bisect_right(first_ticks, tick) - 1)
+            excepted = self._excepted[tick] if tick < len(self._excepted) else ""
+            if (segment, excepted) not in checks:
+                world.set_obstacles(self._scene_log[segment][2])
+                touches = world.contact_check(ignore=(excepted,) if excepted else ())
+                checks[segment, excepted] = lambda q, touches=touches: not touches(q)
+            return checks[segment, excepted]
+
+        return check_at
+
     def _tracking_error(self, traj: TrajectoryLog) -> dict:
         if not len(traj):
             return {}
         T_cmd = poses_from_columns(traj, "ee_desired")
         T_ee = poses_from_columns(traj, "ee_actual")
         # A command counts as one the arm could follow when some IK solution of it overlaps
-        # nothing the robot knows of at the end of the run (the table, the box, itself and the
-        # objects it perceived, those carried away into the box removed): a command into the
-        # table, or that puts the hand through a bottle, is held off by the guard, not missed.
-        # A command is attainable when one of those solutions lies within the follow delay of
-        # joint travel at the velocity limits from where the (measured) arm was.
-        touches = self._collision_world.contact_check()
+        # nothing the guard held the arm off at that tick (the table, the box, itself and the
+        # objects it perceived): a command into the table, or that puts the hand through a
+        # bottle, is held off by the guard, not missed. It is attainable when one of those
+        # solutions lies within the follow delay of joint travel at the velocity limits from
+        # where the (measured) arm was.
         q_rad = np.column_stack([traj.column(f"q{i + 1}_rad") for i in range(self.arm.nq)])
         return tracking_error(
             T_cmd, T_ee, np.asarray(traj.column("state")), ArmChain.from_model(self.arm), self.dt_s,
-            seed=self.seed, collision_free=lambda q: not touches(q), q=q_rad,
+            seed=self.seed, collision_free_at=self._collision_free_at(), q=q_rad,
             velocity_limit=np.asarray(self.arm.model.velocityLimit, dtype=float)[: self.arm.nq],
         )  # fmt: skip
 

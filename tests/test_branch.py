@@ -202,6 +202,32 @@ def test_tracking_measure_leaves_out_commands_only_reachable_through_an_obstacle
     assert tracking_error(T_cmd, T_ee, states, chain, DT_S)["initial"]["reachable"] == 1.0
 
 
+def test_tracking_measure_checks_each_command_against_the_scene_of_its_tick(arm):
+    """The block under the command is there for the first 20 ticks only (an object carried away):
+    with the per-tick checks those ticks are left out and the rest count; with the first scene's
+    check for every tick none would."""
+    from sharedgrasp.motion.world import Obstacle
+
+    chain = ArmChain.from_model(arm)
+    n = 40
+    T_ee = np.repeat(arm.fk(arm.q_prefer)[None], n, axis=0)
+    T_cmd = T_ee.copy()
+    T_cmd[:, 2, 3] -= 0.10
+    states = np.array(["initial"] * n)
+    block = CollisionWorld(arm, [Obstacle.box("block", (0.3, 0.3, 0.02), T_cmd[0, :3, 3])]).contact_check()
+    empty = CollisionWorld(arm, []).contact_check()
+    asked = []
+
+    def at(tick):
+        asked.append(tick)
+        touches = block if tick < 20 else empty
+        return lambda q: not touches(q)
+
+    e = tracking_error(T_cmd, T_ee, states, chain, DT_S, collision_free_at=at)["initial"]
+    assert e["reachable"] == pytest.approx(0.5)
+    assert set(asked) <= set(range(n)) and min(asked) == 0 and max(asked) >= 20
+
+
 def test_a_moving_command_is_lagged_not_chased(world, stuck):
     q_a, T = stuck
     switch = BranchSwitch(JointPlanner(world, seed=0), seed=0)
