@@ -10,8 +10,8 @@ import pytest
 
 from sharedgrasp.config import from_dict
 from sharedgrasp.control.policies import DirectPolicy, SigmoidSlerpPolicy
-from sharedgrasp.control.poses import make_pose, translate_along_approach
 from sharedgrasp.control.shared_control import ControlInput, GraspTarget, SharedController
+from sharedgrasp.geometry import make_pose, translate_along_approach
 from sharedgrasp.kinematics.ik import NullSpaceIK
 from sharedgrasp.kinematics.model import ArmModel
 from sharedgrasp.pipeline import RunConfig, Session

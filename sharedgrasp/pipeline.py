@@ -22,7 +22,6 @@ from scipy.spatial.transform import Rotation
 
 from sharedgrasp.control.placing import BoxPlacer
 from sharedgrasp.control.policies import ArbitrationPolicy, make_policy
-from sharedgrasp.control.poses import quat_from_matrix
 from sharedgrasp.control.shared_control import (
     ControlInput,
     ControllerConfig,
@@ -32,6 +31,7 @@ from sharedgrasp.control.shared_control import (
     SharedController,
 )
 from sharedgrasp.errors import ConfigError
+from sharedgrasp.geometry import quat_from_matrix
 from sharedgrasp.grasping.collision import TableBox
 from sharedgrasp.kinematics.chain import ArmChain
 from sharedgrasp.kinematics.ik import IkConfig, NullSpaceIK, reach_bound

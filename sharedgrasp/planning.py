@@ -15,17 +15,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from sharedgrasp.control.poses import (
-    interpolate_pose,
-    minimum_jerk_fraction,
-    translate_along_approach,
-)
 from sharedgrasp.control.shared_control import (
     ControllerConfig,
     GraspOption,
     GraspTarget,
     flip_about_approach,
 )
+from sharedgrasp.geometry import interpolate_pose, translate_along_approach
 from sharedgrasp.grasping.candidates import CandidateConfig, GraspCandidateGenerator
 from sharedgrasp.grasping.collision import HandCollisionChecker, TableBox
 from sharedgrasp.grasping.gripper import load_gripper
@@ -35,7 +31,7 @@ from sharedgrasp.kinematics.model import ArmModel
 from sharedgrasp.motion.world import CollisionWorld, Obstacle, cylinder_from_points
 from sharedgrasp.perception.compensation import CompensationConfig, PointCloudCompensator
 from sharedgrasp.perception.library import TemplateLibrary
-from sharedgrasp.profiles import minimum_jerk
+from sharedgrasp.profiles import minimum_jerk, minimum_jerk_fraction
 
 log = logging.getLogger(__name__)
 

@@ -13,3 +13,8 @@ def minimum_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     """
     s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
     return s**3 * (10.0 - 15.0 * s + 6.0 * s * s), 30.0 * s * s * (1.0 - s) ** 2
+
+
+def minimum_jerk_fraction(tau: float) -> float:
+    """Fraction of a minimum-jerk move covered at normalised time ``tau`` (clipped to [0, 1])."""
+    return float(minimum_jerk(tau)[0])

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sharedgrasp.control.poses import make_pose
+from sharedgrasp.geometry import make_pose
 
 # Scenario name -> (object order as target numbers, repetitions of that order).
 SCENARIO_ORDER: dict[str, tuple[tuple[int, ...], int]] = {

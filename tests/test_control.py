@@ -13,7 +13,6 @@ from sharedgrasp.control.policies import (
     blend_sigmoid_slerp,
     make_policy,
 )
-from sharedgrasp.control.poses import make_pose, rotation_angle, translate_along_approach
 from sharedgrasp.control.shared_control import (
     ControlInput,
     ControllerConfig,
@@ -24,6 +23,7 @@ from sharedgrasp.control.shared_control import (
     SharedController,
 )
 from sharedgrasp.errors import ConfigError, InputError
+from sharedgrasp.geometry import make_pose, rotation_angle, translate_along_approach
 
 DT = 0.01  # 100 Hz control
 

@@ -8,16 +8,9 @@ from scipy.spatial.transform import Rotation
 
 from sharedgrasp.config import from_dict
 from sharedgrasp.errors import ConfigError
+from sharedgrasp.geometry import quat_conj, quat_exp, quat_log, quat_mul
 from sharedgrasp.teleop.devices import VIVE, DeviceSample, validate_sample
-from sharedgrasp.teleop.filter import (
-    FilterStatus,
-    KalmanPoseFilter,
-    PoseFilterConfig,
-    quat_conj,
-    quat_exp,
-    quat_log,
-    quat_mul,
-)
+from sharedgrasp.teleop.filter import FilterStatus, KalmanPoseFilter, PoseFilterConfig
 
 DT = 1.0 / 90.0
 

@@ -9,7 +9,6 @@ from test_control import DT, grasp_pose, run_reach, straight_path
 
 from sharedgrasp.control.placing import BoxPlacer
 from sharedgrasp.control.policies import SigmoidSlerpPolicy
-from sharedgrasp.control.poses import make_pose, rotation_angle, translate_along_approach
 from sharedgrasp.control.shared_control import (
     ControllerConfig,
     ControlState,
@@ -18,6 +17,7 @@ from sharedgrasp.control.shared_control import (
     SharedController,
 )
 from sharedgrasp.errors import InputError
+from sharedgrasp.geometry import make_pose, rotation_angle, translate_along_approach
 
 # A 30 x 30 cm box, floor top at z = 0.52 m, walls up to 0.70 m.
 LO, HI = np.array([0.45, -0.55, 0.52]), np.array([0.75, -0.25, 0.70])

@@ -15,8 +15,8 @@ import pytest
 
 from sharedgrasp import planning
 from sharedgrasp.config import from_dict
-from sharedgrasp.control.poses import poses_within
 from sharedgrasp.errors import SharedGraspError
+from sharedgrasp.geometry import poses_within
 from sharedgrasp.kinematics.ik import NullSpaceIK
 from sharedgrasp.planning import GraspPlanner
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
+from sharedgrasp.geometry import pose_from_pos_quat
 from sharedgrasp.sim import Scene, World
-from sharedgrasp.sim.robot import pose_matrix
 
 
 def test_object_pose_quat_is_object_pose():
@@ -16,11 +16,11 @@ def test_object_pose_quat_is_object_pose():
         oid = next(iter(scene.objects))
         T = scene.object_pose(oid)
         T_tilted = T.copy()
-        T_tilted[:3, :3] = pose_matrix([0, 0, 0], p.getQuaternionFromEuler([0.3, -0.2, 1.1]))[:3, :3]
+        T_tilted[:3, :3] = pose_from_pos_quat([0, 0, 0], p.getQuaternionFromEuler([0.3, -0.2, 1.1]))[:3, :3]
         scene.set_object_pose(oid, T_tilted)
         world.step_for(0.05)
         for object_id in scene.objects:
             pos, quat = scene.object_pose_quat(object_id)
             expected = scene.object_pose(object_id)
             # pybullet composes the transforms in single precision: agreement to ~3e-8 [m, rad]
-            np.testing.assert_allclose(pose_matrix(pos, quat), expected, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(pose_from_pos_quat(pos, quat), expected, rtol=0, atol=1e-6)

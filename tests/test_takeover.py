@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from sharedgrasp.control.policies import SigmoidSlerpPolicy
-from sharedgrasp.control.poses import rotation_angle, translate_along_approach
 from sharedgrasp.control.shared_control import (
     ControlInput,
     ControlState,
@@ -17,6 +16,7 @@ from sharedgrasp.control.shared_control import (
     RobotFeedback,
     SharedController,
 )
+from sharedgrasp.geometry import rotation_angle, translate_along_approach
 from sharedgrasp.kinematics.ik import NullSpaceIK
 from sharedgrasp.motion.planner import JointPlanner, PlannedMotion
 from sharedgrasp.motion.world import CollisionWorld, Obstacle

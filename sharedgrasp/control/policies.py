@@ -20,8 +20,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from sharedgrasp.control.poses import make_pose, slerp_rotation
 from sharedgrasp.errors import ConfigError
+from sharedgrasp.geometry import make_pose, slerp_rotation
 
 ASSIST_RADIUS_M = 0.3  # d in eq. 11: assistance starts within 0.3 m of the pre-grasp (paper III.C)
 

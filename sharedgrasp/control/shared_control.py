@@ -42,15 +42,15 @@ from typing import Protocol
 import numpy as np
 
 from sharedgrasp.control.policies import ArbitrationPolicy
-from sharedgrasp.control.poses import (
+from sharedgrasp.errors import ConfigError
+from sharedgrasp.geometry import (
     check_pose,
     interpolate_pose,
-    minimum_jerk_fraction,
     poses_within,
     rotation_angle,
     translate_along_approach,
 )
-from sharedgrasp.errors import ConfigError
+from sharedgrasp.profiles import minimum_jerk_fraction
 
 log = logging.getLogger(__name__)
 

@@ -44,6 +44,7 @@ import numpy as np
 
 from sharedgrasp.config import ConfigError, to_dict, write_json_atomic
 from sharedgrasp.errors import AssetError
+from sharedgrasp.geometry import rot_z
 from sharedgrasp.grasping.coverage import SyntheticBottle
 from sharedgrasp.jobs import Backend, Job, LocalBackend, Task, run_jobs
 from sharedgrasp.kinematics.chain import DEFAULT_PENALTY_K
@@ -150,11 +151,6 @@ class HeatmapConfig:
 
 
 # -- object-frame grasps -----------------------------------------------------------------------
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def representatives(T_obj: np.ndarray, score: np.ndarray, cfg: HeatmapConfig) -> np.ndarray:
     """Indices of the best-scored grasp per (approach azimuth, approach elevation, height) bin."""
     if len(T_obj) == 0:
@@ -246,7 +242,7 @@ def build_object_grasps(
 def place(T_obj: np.ndarray, p_base_object: np.ndarray, azimuth_rad: float) -> np.ndarray:
     """Object-frame grasps (K, 4, 4) placed at ``p_base_object`` with the view azimuth applied."""
     T = np.tile(np.eye(4), (len(T_obj), 1, 1))
-    Rz = _rot_z(azimuth_rad)
+    Rz = rot_z(azimuth_rad)
     T[:, :3, :3] = Rz @ T_obj[:, :3, :3]
     T[:, :3, 3] = T_obj[:, :3, 3] @ Rz.T + p_base_object
     return T

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sharedgrasp.control.poses import rotation_angle
 from sharedgrasp.errors import ConfigError
+from sharedgrasp.geometry import rotation_angle
 from sharedgrasp.kinematics.chain import ArmChain
 from sharedgrasp.motion.planner import JointPlanner
 from sharedgrasp.motion.trajectory import JointTrajectory

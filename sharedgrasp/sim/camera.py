@@ -28,7 +28,7 @@ import numpy as np
 import pybullet as p
 
 from sharedgrasp.errors import ConfigError, InputError, SimulationError
-from sharedgrasp.sim.robot import pose_matrix
+from sharedgrasp.geometry import check_pose, pose_from_pos_quat
 
 log = logging.getLogger(__name__)
 
@@ -131,24 +131,9 @@ class CameraFrame:
     T_base_camera: np.ndarray
 
 
-def check_pose(T_base_camera: np.ndarray, name: str = "T_base_camera") -> np.ndarray:
-    """Validate a homogeneous transform: shape (4, 4), finite, orthonormal rotation."""
-    T = np.asarray(T_base_camera, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise InputError(f"{name} must be a (4, 4) homogeneous transform, got shape {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise InputError(f"{name} contains NaN or inf: {T.tolist()}")
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise InputError(f"{name} rotation is not a proper rotation matrix: {R.tolist()}")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
-        raise InputError(f"{name} last row must be [0, 0, 0, 1], got {T[3].tolist()}")
-    return T
-
-
 def view_matrix(T_base_camera: np.ndarray) -> np.ndarray:
     """OpenGL view matrix (base -> eye), shape (4, 4), from the optical-frame pose."""
-    T = check_pose(T_base_camera)
+    T = check_pose(T_base_camera, "T_base_camera")
     T_base_gl = T.copy()
     T_base_gl[:3, :3] = T[:3, :3] @ _R_OPTICAL_GL
     R, t = T_base_gl[:3, :3], T_base_gl[:3, 3]
@@ -206,7 +191,7 @@ def project_points(
         Depth along the optical axis [m], shape (N,).
     """
     pts = _points(p_base, "p_base")
-    T = check_pose(T_base_camera)
+    T = check_pose(T_base_camera, "T_base_camera")
     p_cam = (pts - T[:3, 3]) @ T[:3, :3]
     z = p_cam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -243,7 +228,7 @@ def deproject(
     z = np.asarray(depth_m, dtype=np.float64)
     if z.shape != (intrinsics.height, intrinsics.width):
         raise InputError(f"depth_m must have shape {(intrinsics.height, intrinsics.width)}, got {z.shape}")
-    T = check_pose(T_base_camera)
+    T = check_pose(T_base_camera, "T_base_camera")
     with np.errstate(invalid="ignore"):
         valid = (z > 0.0) & (z < np.inf)  # False for NaN
     index = np.flatnonzero(valid)
@@ -417,13 +402,13 @@ class LinkPoseSource:
         dyn = p.getDynamicsInfo(self.body_id, -1, physicsClientId=self.client_id)
         inv_pos, inv_orn = p.invertTransform(dyn[3], dyn[4])
         pos, orn = p.multiplyTransforms(pos, orn, inv_pos, inv_orn)  # inertial -> link frame
-        return pose_matrix(pos, orn)
+        return pose_from_pos_quat(pos, orn)
 
     def __call__(self) -> np.ndarray:
         state = p.getLinkState(
             self.body_id, self.link_index, computeForwardKinematics=True, physicsClientId=self.client_id
         )
-        return pose_matrix(state[4], state[5])
+        return pose_from_pos_quat(state[4], state[5])
 
 
 class PinholeCamera:
@@ -464,7 +449,7 @@ class PinholeCamera:
         """``T_base_camera`` from the pose source, shape (4, 4)."""
         if self.pose_source is None:
             raise SimulationError("this camera has no pose source; pass T_base_camera to render()")
-        return check_pose(self.pose_source())
+        return check_pose(self.pose_source(), "T_base_camera")
 
     def render(self, T_base_camera: np.ndarray | None = None, *, segmentation: bool = False) -> CameraFrame:
         """Render colour, planar depth [m] and (optionally) segmentation at ``T_base_camera``.
@@ -476,7 +461,7 @@ class PinholeCamera:
         SimulationError
             The client is disconnected or holds no body yet.
         """
-        T = self.current_pose() if T_base_camera is None else check_pose(T_base_camera)
+        T = self.current_pose() if T_base_camera is None else check_pose(T_base_camera, "T_base_camera")
         _check_client(self.client_id)
         if p.getNumBodies(physicsClientId=self.client_id) == 0:
             raise SimulationError(

@@ -33,6 +33,7 @@ import pybullet as p
 from scipy.spatial import ConvexHull
 
 from sharedgrasp.errors import AssetError, ConfigError
+from sharedgrasp.geometry import pos_quat_from_pose
 
 log = logging.getLogger(__name__)
 
@@ -380,8 +381,6 @@ class MeshObject:
 
     def create_body(self, client: int, T_world_object: np.ndarray) -> int:
         """Create the object as one dynamic pybullet body (a compound of the convex pieces)."""
-        from sharedgrasp.sim.robot import pose_to_pos_quat
-
         vis_file, col_file = self._files
         collision = p.createCollisionShape(p.GEOM_MESH, fileName=str(col_file), physicsClientId=client)
         visual = p.createVisualShape(
@@ -389,7 +388,7 @@ class MeshObject:
         )
         if min(collision, visual) < 0:
             raise AssetError(f"pybullet could not create the shapes of {self.name!r}")
-        position, quaternion = pose_to_pos_quat(
+        position, quaternion = pos_quat_from_pose(
             np.asarray(T_world_object) @ np.linalg.inv(self.T_body_object)
         )
         body = p.createMultiBody(

@@ -29,6 +29,7 @@ import pybullet as p
 
 from sharedgrasp.config import load_toml
 from sharedgrasp.errors import AssetError, ConfigError
+from sharedgrasp.geometry import pos_quat_from_pose
 from sharedgrasp.paths import assets_dir
 
 VISUAL_SEGMENTS = 96  # angular segments of the rendered / ground-truth mesh
@@ -506,8 +507,6 @@ class CatalogueObject:
         One rigid multibody: the base is the body + shoulder hull (carrying the visual mesh), the
         neck and cap hulls are links on fixed joints; mass is split by volume (uniform density).
         """
-        from sharedgrasp.sim.robot import pose_to_pos_quat
-
         pieces = self.collision_pieces
         volumes = np.array([piece.volume_m3 for piece in pieces])
         masses = self.spec.mass_kg * volumes / volumes.sum()
@@ -526,7 +525,7 @@ class CatalogueObject:
         )
         if min(*collision, visual) < 0:
             raise AssetError(f"pybullet could not create the shapes of {self.name!r}")
-        position, quaternion = pose_to_pos_quat(
+        position, quaternion = pos_quat_from_pose(
             np.asarray(T_world_object) @ np.linalg.inv(self.T_body_object)
         )
         n_links = len(pieces) - 1

@@ -11,7 +11,6 @@ an object to the hand.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 import pybullet as p
 
 from sharedgrasp.errors import InputError, KinematicsError
+from sharedgrasp.geometry import pose_from_pos_quat
 from sharedgrasp.kinematics.model import ARM_JOINTS, FINGER_JOINTS, HEAD_JOINTS
 from sharedgrasp.paths import ROBOT_URDF, asset_path
 from sharedgrasp.sim.world import World
@@ -39,36 +39,6 @@ HEAD_POSITION_GAIN = 0.2
 # at 0.5. Holding a mass m needs 2 mu F >= m g: 0.5 kg at 50 N leaves a 20x margin.
 FINGER_LATERAL_FRICTION = 1.0
 FINGER_SPINNING_FRICTION = 0.01  # torsional friction moment arm [m], about a pad contact patch radius
-
-
-def pose_matrix(position: np.ndarray, quaternion_xyzw: np.ndarray) -> np.ndarray:
-    """4x4 homogeneous transform from a position [m] and a quaternion (x, y, z, w)."""
-    x, y, z, w = quaternion_xyzw
-    n = math.sqrt(x * x + y * y + z * z + w * w)  # pybullet's single-precision quaternions
-    x, y, z, w = x / n, y / n, z / n, w / n
-    px, py, pz = (float(v) for v in position)
-    # One array built from Python floats (called per object and link every tick).
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), px],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w), py],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y), pz],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
-
-
-def pose_to_pos_quat(T: np.ndarray) -> tuple[list[float], list[float]]:
-    """Position [m] and quaternion (x, y, z, w) of a 4x4 transform (rotation re-orthonormalised)."""
-    from scipy.spatial.transform import Rotation
-
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise InputError(f"pose must be a finite 4x4 matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if abs(np.linalg.det(R) - 1.0) > 1e-3 or not np.allclose(R @ R.T, np.eye(3), atol=1e-3):
-        raise InputError("pose rotation is not a rotation matrix (R R^T != I or det != 1)")
-    return T[:3, 3].tolist(), Rotation.from_matrix(R).as_quat().tolist()
 
 
 @dataclass(frozen=True)
@@ -151,12 +121,12 @@ class Robot:
         if index < 0:
             pos, quat = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)
             info = p.getDynamicsInfo(self.body_id, -1, physicsClientId=self.client)
-            T_world_inertial = pose_matrix(pos, quat)
-            return T_world_inertial @ np.linalg.inv(pose_matrix(info[3], info[4]))
+            T_world_inertial = pose_from_pos_quat(pos, quat)
+            return T_world_inertial @ np.linalg.inv(pose_from_pos_quat(info[3], info[4]))
         state = p.getLinkState(
             self.body_id, index, computeForwardKinematics=True, physicsClientId=self.client
         )
-        return pose_matrix(state[4], state[5])
+        return pose_from_pos_quat(state[4], state[5])
 
     # -- joint state ----------------------------------------------------------------------
     def _positions(self, indices: list[int]) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 import pybullet as p
 
 from sharedgrasp.errors import AssetError, ConfigError, InputError, SharedGraspError, SimulationError
+from sharedgrasp.geometry import pos_quat_from_pose, pose_from_pos_quat
 from sharedgrasp.paths import assets_dir
 from sharedgrasp.sim.objects import (
     CatalogueObject,
@@ -26,7 +27,7 @@ from sharedgrasp.sim.objects import (
     object_model,
     resolve_object_spec,
 )
-from sharedgrasp.sim.robot import Robot, pose_matrix, pose_to_pos_quat
+from sharedgrasp.sim.robot import Robot
 from sharedgrasp.sim.world import World
 
 CARDBOARD_RGBA = (0.72, 0.56, 0.38, 1.0)
@@ -527,7 +528,7 @@ class Scene:
         """Ground-truth ``T_base_object`` (4x4) of an object (origin at its bottom centre)."""
         obj = self._object(object_id)
         pos, quat = p.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)
-        return pose_matrix(pos, quat) @ obj.model.T_body_object
+        return pose_from_pos_quat(pos, quat) @ obj.model.T_body_object
 
     def object_pose_quat(self, object_id: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Ground-truth ``T_base_object`` as position [m] and quaternion (x, y, z, w): the body's
@@ -536,7 +537,7 @@ class Scene:
         obj = self._object(object_id)
         offset = self._body_object_offsets.get(object_id)
         if offset is None:
-            offset = self._body_object_offsets[object_id] = pose_to_pos_quat(obj.model.T_body_object)
+            offset = self._body_object_offsets[object_id] = pos_quat_from_pose(obj.model.T_body_object)
         pos, quat = p.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)
         return p.multiplyTransforms(pos, quat, *offset)
 
@@ -563,7 +564,7 @@ class Scene:
         """Teleport an object to ``T_base_object`` at rest (no physics)."""
         obj = self._object(object_id)
         T_base_body = np.asarray(T_base_object, dtype=float) @ np.linalg.inv(obj.model.T_body_object)
-        pos, quat = pose_to_pos_quat(T_base_body)
+        pos, quat = pos_quat_from_pose(T_base_body)
         p.resetBasePositionAndOrientation(obj.body_id, pos, quat, physicsClientId=self.client)
         p.resetBaseVelocity(obj.body_id, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
 

@@ -21,10 +21,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from sharedgrasp.errors import ConfigError, InputError
-
-# A quaternion whose norm is within this of 1 is renormalised (float32 round-off of a device
-# driver is about 1e-7); anything further off is treated as a corrupt pose.
-QUAT_NORM_TOL = 1e-3
+from sharedgrasp.geometry import QUAT_NORM_TOL
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ import math
 
 import numpy as np
 
-from sharedgrasp.teleop.motor import perpendiculars, rotvec_matrix
+from sharedgrasp.geometry import rotvec_matrix
+from sharedgrasp.teleop.motor import perpendiculars
 from sharedgrasp.teleop.operator_params import Display, PerceptionParams
 
 

@@ -80,6 +80,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2
 
 from sharedgrasp.errors import ConfigError
+from sharedgrasp.geometry import quat_conj, quat_exp, quat_log, quat_mul
 from sharedgrasp.teleop.devices import VIVE, DeviceSample, validate_sample
 
 
@@ -174,47 +175,6 @@ class FilteredPose:
     @property
     def has_pose(self) -> bool:
         return self.p_tracker_controller is not None
-
-
-# --- quaternion helpers (x, y, z, w), kept here for speed: one call per sample -----------------
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of quaternions (x, y, z, w)."""
-    ax, ay, az, aw = a.tolist()
-    bx, by, bz, bw = b.tolist()
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.array([-q[0], -q[1], -q[2], q[3]])
-
-
-def quat_exp(rotvec: np.ndarray) -> np.ndarray:
-    """Unit quaternion of a rotation vector [rad]."""
-    x, y, z = rotvec.tolist()
-    angle = math.sqrt(x * x + y * y + z * z)
-    if angle < 1e-12:
-        return np.array([0.5 * x, 0.5 * y, 0.5 * z, 1.0])
-    s = math.sin(0.5 * angle) / angle
-    return np.array([s * x, s * y, s * z, math.cos(0.5 * angle)])
-
-
-def quat_log(q: np.ndarray) -> np.ndarray:
-    """Rotation vector [rad] (angle <= pi) of a unit quaternion of either sign."""
-    x, y, z, w = q.tolist()
-    if w < 0:
-        x, y, z, w = -x, -y, -z, -w
-    s = math.sqrt(x * x + y * y + z * z)
-    k = 2.0 if s < 1e-12 else 2.0 * math.atan2(s, w) / s
-    return np.array([k * x, k * y, k * z])
 
 
 class KalmanPoseFilter:

@@ -9,6 +9,7 @@ from typing import Literal
 import numpy as np
 
 from sharedgrasp.errors import InputError
+from sharedgrasp.geometry import check_pose
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,16 +71,6 @@ class Goal:
                 f"Goal needs dwell_s >= 0 and positive tolerances, got dwell_s={self.dwell_s}, "
                 f"tol_pos_m={self.tol_pos_m}, tol_rot_rad={self.tol_rot_rad}"
             )
-
-
-def check_pose(T: np.ndarray, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise InputError(f"{name} must be a finite 4x4 homogeneous matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-        raise InputError(f"{name} rotation is not orthonormal with det +1")
-    return T
 
 
 def pick_and_place_goals(

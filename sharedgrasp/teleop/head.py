@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sharedgrasp.errors import AssetError, ConfigError, InputError
+from sharedgrasp.geometry import check_rotation
 from sharedgrasp.paths import ROBOT_URDF, asset_path
 from sharedgrasp.teleop.mapping import MappingConfig
 
@@ -133,9 +134,7 @@ class HeadTracker:
                 f"fixed head angle (pan {pan}, tilt {tilt}) rad is outside the limits: pan "
                 f"[{limits.pan.lower_rad}, {limits.pan.upper_rad}], tilt [{limits.tilt.lower_rad}, {limits.tilt.upper_rad}]"
             )
-        R = np.asarray(R_base_tracker, dtype=float)
-        if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
-            raise InputError(f"R_base_tracker must be a rotation matrix, got {R.tolist()}")
+        R = check_rotation(R_base_tracker, "R_base_tracker")
         self.limits = limits
         self.mode: HeadMode = mode
         self.fixed = HeadCommand(pan, tilt, False)

@@ -26,7 +26,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sharedgrasp.errors import ConfigError, InputError
-from sharedgrasp.teleop.devices import QUAT_NORM_TOL
+from sharedgrasp.geometry import (
+    QUAT_NORM_TOL,
+    check_point,
+    check_pose,
+    check_quat,
+    check_rotation,
+    matrix_from_quat,
+    quat_normalized,
+)
 
 if TYPE_CHECKING:
     from sharedgrasp.teleop.filter import FilteredPose
@@ -55,50 +63,6 @@ class MappingConfig:
                 raise ConfigError(f"{name} must be a unit quaternion (x, y, z, w), got norm {norm:.6g}")
 
 
-def _check_rotation(R: np.ndarray, name: str) -> np.ndarray:
-    R = np.asarray(R, dtype=float)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-        raise InputError(f"{name} must be a finite 3x3 rotation matrix, got shape {R.shape}")
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-        raise InputError(f"{name} is not a rotation (orthonormal, det +1)")
-    return R
-
-
-def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise InputError(f"{name} must be a finite 4x4 homogeneous matrix, got shape {T.shape}")
-    _check_rotation(T[:3, :3], f"{name} rotation")
-    return T
-
-
-def _check_point(p: np.ndarray, name: str) -> np.ndarray:
-    p = np.asarray(p, dtype=float)
-    if p.shape != (3,) or not math.isfinite(p[0] + p[1] + p[2]):
-        raise InputError(f"{name} must be a finite vector of shape (3,), got {p!r}")
-    return p
-
-
-def _quat_to_matrix(q: np.ndarray, name: str) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    if q.shape != (4,):
-        raise InputError(f"{name} must be a quaternion (x, y, z, w) of shape (4,), got {q!r}")
-    x, y, z, w = q.tolist()
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    if not math.isfinite(norm):
-        raise InputError(f"{name} must be a finite quaternion (x, y, z, w), got {q!r}")
-    if abs(norm - 1.0) > QUAT_NORM_TOL:
-        raise InputError(f"{name} must be a unit quaternion, got norm {norm:.6g}")
-    x, y, z, w = x / norm, y / norm, z / norm, w / norm
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 class MotionMapper:
     """Maps the tracked hand pose to the desired end-effector pose ``T_base_hand``, eq. (2)-(3).
 
@@ -111,11 +75,11 @@ class MotionMapper:
     """
 
     def __init__(self, R_base_tracker: np.ndarray, R_controller_ee: np.ndarray | None = None):
-        self.R_base_tracker = _check_rotation(R_base_tracker, "R_base_tracker").copy()
+        self.R_base_tracker = check_rotation(R_base_tracker, "R_base_tracker").copy()
         self.R_controller_ee = (
             np.eye(3)
             if R_controller_ee is None
-            else _check_rotation(R_controller_ee, "R_controller_ee").copy()
+            else check_rotation(R_controller_ee, "R_controller_ee").copy()
         )
         self.R_offset = np.eye(3)  # right orientation offset, identity = eq. (3) exactly
         self.p_base_ee_0: np.ndarray | None = None  # onset p_e,0 [m]
@@ -153,13 +117,13 @@ class MotionMapper:
             (no orientation jump at hand-back). If omitted, the offset is cleared and the
             orientation is the absolute one of eq. (3).
         """
-        T = _check_pose(T_base_ee_now, "T_base_ee_now")
+        T = check_pose(T_base_ee_now, "T_base_ee_now")
         self.p_base_ee_0 = T[:3, 3].copy()
-        self.p_tracker_hand_0 = _check_point(p_tracker_hand_now, "p_tracker_hand_now").copy()
+        self.p_tracker_hand_0 = check_point(p_tracker_hand_now, "p_tracker_hand_now").copy()
         if q_tracker_hand_now is None:
             self.R_offset = np.eye(3)
         else:
-            R_hand = _quat_to_matrix(q_tracker_hand_now, "q_tracker_hand_now")
+            R_hand = matrix_from_quat(quat_normalized(check_quat(q_tracker_hand_now, "q_tracker_hand_now")))
             R_mapped = self.R_base_tracker @ R_hand @ self.R_controller_ee
             self.R_offset = R_mapped.T @ T[:3, :3]
 
@@ -186,8 +150,8 @@ class MotionMapper:
             Desired end-effector pose ``T_e,d^b``.
         """
         p_e0, p_h0 = self._require_anchor()
-        p = _check_point(p_tracker_hand, "p_tracker_hand")
-        R_hand = _quat_to_matrix(q_tracker_hand, "q_tracker_hand")
+        p = check_point(p_tracker_hand, "p_tracker_hand")
+        R_hand = matrix_from_quat(quat_normalized(check_quat(q_tracker_hand, "q_tracker_hand")))
         T = np.eye(4)
         T[:3, 3] = p_e0 + self.R_base_tracker @ (p - p_h0)  # eq. (2)
         T[:3, :3] = self.R_base_tracker @ R_hand @ self.R_controller_ee @ self.R_offset  # eq. (3)
@@ -204,7 +168,7 @@ class MotionMapper:
             Unit quaternion (x, y, z, w) with w >= 0.
         """
         p_e0, p_h0 = self._require_anchor()
-        T = _check_pose(T_base_hand, "T_base_hand")
+        T = check_pose(T_base_hand, "T_base_hand")
         p = p_h0 + self.R_base_tracker.T @ (T[:3, 3] - p_e0)
         R_hand = self.R_base_tracker.T @ T[:3, :3] @ self.R_offset.T @ self.R_controller_ee.T
         q = Rotation.from_matrix(R_hand).as_quat()

@@ -36,21 +36,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from sharedgrasp.errors import DeviceError, InputError
+from sharedgrasp.geometry import (
+    check_point,
+    check_quat,
+    matrix_rotvec,
+    nearest_rotation,
+    quat_conj,
+    quat_exp,
+    quat_log,
+    quat_mul,
+)
 from sharedgrasp.profiles import minimum_jerk
 from sharedgrasp.teleop.control_view import CONTROL_STATES, ControlView
-from sharedgrasp.teleop.devices import QUAT_NORM_TOL, DeviceSample
+from sharedgrasp.teleop.devices import DeviceSample
 from sharedgrasp.teleop.display_perception import DisplayPerception
-from sharedgrasp.teleop.filter import quat_conj, quat_exp, quat_log, quat_mul
 from sharedgrasp.teleop.goals import Goal, pick_and_place_goals
 from sharedgrasp.teleop.latency import LatencyBuffer
 from sharedgrasp.teleop.mapping import MotionMapper
-from sharedgrasp.teleop.motor import (
-    Submovement,
-    fitts_duration_s,
-    matrix_rotvec,
-    nearest_rotation,
-    perpendiculars,
-)
+from sharedgrasp.teleop.motor import Submovement, fitts_duration_s, perpendiculars
 from sharedgrasp.teleop.operator_params import (
     ARCMIN_RAD,
     LITERATURE_RANGES,
@@ -186,7 +189,7 @@ class SimulatedOperator(SharedControlResponse):
         self.display = display
         self._observe = observe
         self._mapper = mapper
-        p_view = _check_vector(p_base_view, 3, "p_base_view")
+        p_view = check_point(p_base_view, "p_base_view").copy()
         # One stream per part. The first six are those of the operator before placing was
         # added (spawned children do not depend on how many are spawned).
         rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7)]
@@ -196,12 +199,8 @@ class SimulatedOperator(SharedControlResponse):
             self.params.perception, display, p_view, rng_pose=rng_percept, rng_gap=rng_gap
         )
         self._dt = self.params.tracker.dt_s
-        p0 = _check_vector(p_tracker_hand_start, 3, "p_tracker_hand_start")
-        q0 = _check_vector(q_tracker_hand_start, 4, "q_tracker_hand_start")
-        if abs(np.linalg.norm(q0) - 1.0) > QUAT_NORM_TOL:
-            raise InputError(
-                f"q_tracker_hand_start must be a unit quaternion, got norm {np.linalg.norm(q0):.6g}"
-            )
+        p0 = check_point(p_tracker_hand_start, "p_tracker_hand_start").copy()
+        q0 = check_quat(q_tracker_hand_start, "q_tracker_hand_start")
         q0 = q0 / np.linalg.norm(q0)
         self._p_hand_start, self._q_hand_start = p0.copy(), q0.copy()
         self.tracker = TrackerModel(
@@ -505,7 +504,7 @@ class SimulatedOperator(SharedControlResponse):
         p_seen = self._observe_object(t, goal.target)
         if p_seen is None:
             return goal
-        p_seen = _check_vector(p_seen, 3, f"observe_object(t, {goal.target!r})")
+        p_seen = check_point(p_seen, f"observe_object(t, {goal.target!r})")
         shift = np.array([*(p_seen[:2] - goal.p_base_target[:2]), 0.0])
         moved_m = float(np.linalg.norm(shift))
         if moved_m <= goal.tol_pos_m:
@@ -732,10 +731,3 @@ class SimulatedOperator(SharedControlResponse):
             q_tracker_hmd=np.array([0.0, 0.0, 0.0, 1.0]),
             invalid_reason=None if valid else "tracking lost (simulated occlusion)",
         )
-
-
-def _check_vector(v: np.ndarray, n: int, name: str) -> np.ndarray:
-    arr = np.asarray(v, dtype=float)
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise InputError(f"{name} must be a finite vector of shape ({n},), got {v!r}")
-    return arr.copy()

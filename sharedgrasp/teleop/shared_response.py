@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 
+from sharedgrasp.geometry import nearest_rotation
 from sharedgrasp.teleop.goals import Goal
-from sharedgrasp.teleop.motor import nearest_rotation
 
 
 class SharedControlResponse:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from scipy.signal import butter, sosfilt
 
-from sharedgrasp.teleop.filter import quat_exp, quat_mul
+from sharedgrasp.geometry import quat_exp, quat_mul
 from sharedgrasp.teleop.operator_params import OperatorParams
 
 
