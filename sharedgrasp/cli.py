@@ -107,11 +107,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
     from sharedgrasp.errors import SharedGraspError
 
     module = importlib.import_module(args._module)
     try:
-        return int(module.main(args) or 0)
+        # Log lines go above a command's progress bar (run, study, heatmap, build-templates ...)
+        # instead of splitting it; without a bar they are written as before.
+        with logging_redirect_tqdm():
+            return int(module.main(args) or 0)
     except SharedGraspError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

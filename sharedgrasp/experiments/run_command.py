@@ -60,7 +60,6 @@ def main(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from tqdm import tqdm
-    from tqdm.contrib.logging import logging_redirect_tqdm
 
     from sharedgrasp.config import from_dict, load_toml, to_dict, write_json_atomic
     from sharedgrasp.experiments.device_choice import DeviceChoice
@@ -106,16 +105,15 @@ def main(args: argparse.Namespace) -> int:
     record = RecordConfig(fps=args.record_fps, zed_mode=args.zed_mode) if args.record else None
     if record is not None:
         record.validate()
-    with logging_redirect_tqdm():  # log lines above the progress bar, not through it
+    try:
+        session = Session(config, args.seed, gui=args.gui, device=device.factory())
         try:
-            session = Session(config, args.seed, gui=args.gui, device=device.factory())
-            try:
-                recorders, tracker = _recorders(session, config.condition, out, record, device.window)
-                result = _run_with_progress(session, config.max_duration_s, RecorderGroup(recorders), tqdm)
-            finally:
-                session.close()
+            recorders, tracker = _recorders(session, config.condition, out, record, device.window)
+            result = _run_with_progress(session, config.max_duration_s, RecorderGroup(recorders), tqdm)
         finally:
-            device.close()
+            session.close()
+    finally:
+        device.close()
     operator = getattr(session.device, "device", session.device)  # unwrapped from injected faults
     session_record = record_from_run(
         result,
