@@ -10,12 +10,12 @@ import pytest
 
 from sharedgrasp.config import from_dict
 from sharedgrasp.control.policies import DirectPolicy, SigmoidSlerpPolicy
-from sharedgrasp.control.shared_control import ControlInput, GraspTarget, SharedController
+from sharedgrasp.control.shared_control import SharedController
 from sharedgrasp.geometry import make_pose, translate_along_approach
 from sharedgrasp.kinematics.ik import NullSpaceIK
 from sharedgrasp.kinematics.model import ArmModel
+from sharedgrasp.messages import ControlInput, DeviceSample, GraspTarget
 from sharedgrasp.pipeline import RunConfig, Session
-from sharedgrasp.teleop.devices import DeviceSample
 from sharedgrasp.teleop.filter import KalmanPoseFilter
 from sharedgrasp.teleop.mapping import MappingConfig, MotionMapper
 

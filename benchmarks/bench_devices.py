@@ -25,7 +25,7 @@ import pybullet as p
 import pytest
 
 from sharedgrasp.config import from_dict
-from sharedgrasp.control.shared_control import ControlInput, RobotFeedback
+from sharedgrasp.messages import ControlInput, RobotFeedback
 from sharedgrasp.pipeline import RunConfig, Session
 from sharedgrasp.teleop.keyboard import KeyboardMapping
 from sharedgrasp.teleop.rate_control import RateControlledPose

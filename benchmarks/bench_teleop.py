@@ -18,7 +18,8 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.spatial.transform import Rotation
 
-from sharedgrasp.teleop.devices import VIVE, DeviceSample
+from sharedgrasp.messages import DeviceSample
+from sharedgrasp.teleop.devices import VIVE
 from sharedgrasp.teleop.filter import KalmanPoseFilter, PoseFilterConfig
 from sharedgrasp.teleop.mapping import MappingConfig, MotionMapper
 from sharedgrasp.teleop.operator import Goal, SimulatedOperator

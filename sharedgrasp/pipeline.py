@@ -22,14 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from sharedgrasp.control.placing import BoxPlacer
 from sharedgrasp.control.policies import ArbitrationPolicy, make_policy
-from sharedgrasp.control.shared_control import (
-    ControlInput,
-    ControllerConfig,
-    ControlOutput,
-    GraspTarget,
-    RobotFeedback,
-    SharedController,
-)
+from sharedgrasp.control.shared_control import ControllerConfig, SharedController
 from sharedgrasp.errors import ConfigError
 from sharedgrasp.geometry import quat_from_matrix
 from sharedgrasp.grasping.collision import TableBox
@@ -37,6 +30,7 @@ from sharedgrasp.kinematics.chain import ArmChain
 from sharedgrasp.kinematics.ik import IkConfig, NullSpaceIK, reach_bound
 from sharedgrasp.kinematics.model import ArmModel
 from sharedgrasp.measures import DisturbanceMonitor, hand_path_m, poses_from_columns, tracking_error
+from sharedgrasp.messages import ControlInput, ControlOutput, GraspTarget, RobotFeedback
 from sharedgrasp.motion.branch import BranchOptions, BranchSwitch
 from sharedgrasp.motion.guard import CollisionGuard, GuardOptions
 from sharedgrasp.motion.planner import JointPlanner, PlannerOptions

@@ -15,12 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from sharedgrasp.control.shared_control import (
-    ControllerConfig,
-    GraspOption,
-    GraspTarget,
-    flip_about_approach,
-)
+from sharedgrasp.control.shared_control import ControllerConfig
 from sharedgrasp.geometry import interpolate_pose, translate_along_approach
 from sharedgrasp.grasping.candidates import CandidateConfig, GraspCandidateGenerator
 from sharedgrasp.grasping.collision import HandCollisionChecker, TableBox
@@ -28,6 +23,7 @@ from sharedgrasp.grasping.gripper import load_gripper
 from sharedgrasp.grasping.selection import GraspSelector, SelectionConfig
 from sharedgrasp.kinematics.ik import IkConfig, NullSpaceIK
 from sharedgrasp.kinematics.model import ArmModel
+from sharedgrasp.messages import GraspOption, GraspTarget, flip_about_approach
 from sharedgrasp.motion.world import CollisionWorld, Obstacle, cylinder_from_points
 from sharedgrasp.perception.compensation import CompensationConfig, PointCloudCompensator
 from sharedgrasp.perception.library import TemplateLibrary

@@ -57,7 +57,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sharedgrasp.errors import AssetError, DeviceError, InputError, SharedGraspError
-from sharedgrasp.teleop.devices import DeviceSample
+from sharedgrasp.messages import DeviceSample
 
 if TYPE_CHECKING:
     from sharedgrasp.scene_tracks import SceneTracks

@@ -13,17 +13,10 @@ from sharedgrasp.control.policies import (
     blend_sigmoid_slerp,
     make_policy,
 )
-from sharedgrasp.control.shared_control import (
-    ControlInput,
-    ControllerConfig,
-    ControlState,
-    GraspPhase,
-    GraspTarget,
-    RobotFeedback,
-    SharedController,
-)
+from sharedgrasp.control.shared_control import ControllerConfig, SharedController
 from sharedgrasp.errors import ConfigError, InputError
 from sharedgrasp.geometry import make_pose, rotation_angle, translate_along_approach
+from sharedgrasp.messages import ControlInput, ControlState, GraspPhase, GraspTarget, RobotFeedback
 
 DT = 0.01  # 100 Hz control
 

@@ -5,8 +5,8 @@ import pytest
 
 from sharedgrasp.config import from_dict
 from sharedgrasp.errors import ConfigError
+from sharedgrasp.messages import DeviceSample
 from sharedgrasp.pipeline import RunConfig
-from sharedgrasp.teleop.devices import DeviceSample
 from sharedgrasp.teleop.faults import FaultConfig, FaultyDevice, run_invariants
 
 DT = 1.0 / 90.0

@@ -9,8 +9,9 @@ from scipy.spatial.transform import Rotation
 from sharedgrasp.config import from_dict
 from sharedgrasp.errors import ConfigError
 from sharedgrasp.geometry import quat_conj, quat_exp, quat_log, quat_mul
-from sharedgrasp.teleop.devices import VIVE, DeviceSample, validate_sample
-from sharedgrasp.teleop.filter import FilterStatus, KalmanPoseFilter, PoseFilterConfig
+from sharedgrasp.messages import DeviceSample, FilterStatus
+from sharedgrasp.teleop.devices import VIVE, validate_sample
+from sharedgrasp.teleop.filter import KalmanPoseFilter, PoseFilterConfig
 
 DT = 1.0 / 90.0
 

@@ -132,7 +132,10 @@ def test_log_exp_round_trips(R):
     assert same_rotation_quat(quat_exp(quat_log(q)), q)
 
 
-@pytest.mark.parametrize("angle", [0.0, 1e-13, 1e-10, 1e-7, math.pi - 2e-3, math.pi - 1e-4, math.pi - 2e-6, math.pi - 1e-7, math.pi])
+@pytest.mark.parametrize(
+    "angle",
+    [0.0, 1e-13, 1e-10, 1e-7, math.pi - 2e-3, math.pi - 1e-4, math.pi - 2e-6, math.pi - 1e-7, math.pi],
+)
 def test_log_at_the_ends_of_its_range(angle):
     """Near zero and near pi (where log switches formula) the round trip still holds."""
     axis = np.array([0.36, -0.48, 0.8])

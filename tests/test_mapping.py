@@ -8,8 +8,8 @@ from scipy.spatial.transform import Rotation
 
 from sharedgrasp.config import from_dict
 from sharedgrasp.errors import ConfigError, InputError
-from sharedgrasp.teleop.devices import DeviceSample
-from sharedgrasp.teleop.filter import FilterStatus, KalmanPoseFilter
+from sharedgrasp.messages import DeviceSample, FilterStatus
+from sharedgrasp.teleop.filter import KalmanPoseFilter
 from sharedgrasp.teleop.mapping import FilteredHandMapper, MappingConfig, MotionMapper
 
 

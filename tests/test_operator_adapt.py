@@ -5,8 +5,9 @@ import pytest
 from test_operator_sc import LIFT_M, P_DROP, P_HAND0, P_VIEW, RATE_HZ, T_HOME, Plant, pose, robot_grasp
 
 from sharedgrasp.control.policies import SigmoidSlerpPolicy
-from sharedgrasp.control.shared_control import GraspTarget, SharedController
+from sharedgrasp.control.shared_control import SharedController
 from sharedgrasp.errors import ConfigError
+from sharedgrasp.messages import GraspTarget
 from sharedgrasp.teleop.mapping import MappingConfig, MotionMapper
 from sharedgrasp.teleop.operator import OperatorParams, SimulatedOperator, pick_and_place_goals
 

@@ -13,14 +13,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sharedgrasp.control.policies import DirectPolicy, SigmoidSlerpPolicy
-from sharedgrasp.control.shared_control import (
-    ControlInput,
-    ControlState,
-    GraspTarget,
-    RobotFeedback,
-    SharedController,
-)
+from sharedgrasp.control.shared_control import SharedController
 from sharedgrasp.errors import InputError
+from sharedgrasp.messages import ControlInput, ControlState, GraspTarget, RobotFeedback
 from sharedgrasp.teleop.display_perception import DisplayPerception
 from sharedgrasp.teleop.mapping import MappingConfig, MotionMapper
 from sharedgrasp.teleop.operator import (

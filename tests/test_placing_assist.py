@@ -9,15 +9,10 @@ from test_control import DT, grasp_pose, run_reach, straight_path
 
 from sharedgrasp.control.placing import BoxPlacer
 from sharedgrasp.control.policies import SigmoidSlerpPolicy
-from sharedgrasp.control.shared_control import (
-    ControllerConfig,
-    ControlState,
-    GraspPhase,
-    GraspTarget,
-    SharedController,
-)
+from sharedgrasp.control.shared_control import ControllerConfig, SharedController
 from sharedgrasp.errors import InputError
 from sharedgrasp.geometry import make_pose, rotation_angle, translate_along_approach
+from sharedgrasp.messages import ControlState, GraspPhase, GraspTarget
 
 # A 30 x 30 cm box, floor top at z = 0.52 m, walls up to 0.70 m.
 LO, HI = np.array([0.45, -0.55, 0.52]), np.array([0.75, -0.25, 0.70])

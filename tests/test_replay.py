@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sharedgrasp.errors import AssetError, DeviceError
-from sharedgrasp.teleop.devices import DeviceSample, InputDevice
+from sharedgrasp.messages import DeviceSample
+from sharedgrasp.teleop.devices import InputDevice
 from sharedgrasp.teleop.replay import ReplayDevice, read_device_log, write_device_log
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sharedgrasp.errors import AssetError, DeviceError
+from sharedgrasp.messages import DeviceSample
 from sharedgrasp.sessions import (
     SESSION_PROFILE,
     SESSION_TOPICS,
@@ -19,7 +20,6 @@ from sharedgrasp.sessions import (
     read_session,
     write_session,
 )
-from sharedgrasp.teleop.devices import DeviceSample
 
 N = 40
 

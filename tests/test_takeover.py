@@ -8,16 +8,10 @@ import numpy as np
 import pytest
 
 from sharedgrasp.control.policies import SigmoidSlerpPolicy
-from sharedgrasp.control.shared_control import (
-    ControlInput,
-    ControlState,
-    GraspOption,
-    GraspTarget,
-    RobotFeedback,
-    SharedController,
-)
+from sharedgrasp.control.shared_control import SharedController
 from sharedgrasp.geometry import rotation_angle, translate_along_approach
 from sharedgrasp.kinematics.ik import NullSpaceIK
+from sharedgrasp.messages import ControlInput, ControlState, GraspOption, GraspTarget, RobotFeedback
 from sharedgrasp.motion.planner import JointPlanner, PlannedMotion
 from sharedgrasp.motion.world import CollisionWorld, Obstacle
 

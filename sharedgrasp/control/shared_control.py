@@ -33,7 +33,6 @@ mapping (``reanchor=True``) before the hand is followed again.
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 from dataclasses import dataclass
@@ -50,30 +49,20 @@ from sharedgrasp.geometry import (
     rotation_angle,
     translate_along_approach,
 )
+from sharedgrasp.messages import (
+    PLACING_PHASES,
+    ControlInput,
+    ControlOutput,
+    ControlState,
+    Event,
+    GraspOption,
+    GraspPhase,
+    GraspTarget,
+    RobotFeedback,
+)
 from sharedgrasp.profiles import minimum_jerk_fraction
 
 log = logging.getLogger(__name__)
-
-
-class ControlState(str, enum.Enum):
-    INITIAL = "initial"
-    ASSISTANCE = "assistance"
-    GRASPING = "grasping"
-    POST_GRASPING = "post_grasping"
-
-
-class GraspPhase(str, enum.Enum):
-    TO_PREGRASP = "to_pregrasp"
-    TO_GRASP = "to_grasp"
-    CLOSING = "closing"
-    LIFTING = "lifting"
-    # placing assistance, in post_grasping
-    LOWERING = "lowering"
-    RELEASING = "releasing"
-    RETREATING = "retreating"
-
-
-PLACING_PHASES = (GraspPhase.LOWERING, GraspPhase.RELEASING, GraspPhase.RETREATING)
 
 
 @dataclass(frozen=True)
@@ -137,70 +126,6 @@ class ControllerConfig:
             raise ConfigError("grasp_radius_m must be smaller than abort_radius_m")
 
 
-@dataclass(frozen=True)
-class GraspOption:
-    """One way to take a target: the grasp pose and the arm configurations at the pre-grasp and at
-    the grasp (7,) [rad] (None where unknown)."""
-
-    T_base_grasp: np.ndarray
-    q_grasp: np.ndarray | None = None
-    q_pregrasp: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class GraspTarget:
-    """A selectable object: its number as shown to the operator and its selected grasp.
-
-    ``T_base_grasp`` is None when no feasible grasp was found; ``reason`` then says why.
-    """
-
-    number: int
-    name: str
-    T_base_grasp: np.ndarray | None
-    reason: str = ""
-    # A parallel gripper is symmetric under a half turn about its approach axis: both finger
-    # assignments are the same grasp, and the controller takes the one nearer the hand.
-    symmetric_about_approach: bool = True
-    # The arm configuration the grasp was selected with (eq. 8-10), if known: the controller
-    # hands it to the IK as its preferred posture while it assists towards this grasp. With a
-    # known q_grasp the half-turn variant is taken only if its own configuration is known too
-    # (the two need very different wrists; a planner that checked only one says so).
-    q_grasp: np.ndarray | None = None
-    q_grasp_flipped: np.ndarray | None = None
-    # The arm configurations at the pre-grasp of each variant: the goals of the planned joint
-    # motion at takeover (None: the pose is interpolated instead).
-    q_pregrasp: np.ndarray | None = None
-    q_pregrasp_flipped: np.ndarray | None = None
-    # The next-best grasps, each checked like the first, tried in order when no collision-free
-    # motion reaches the selected one.
-    fallbacks: tuple[GraspOption, ...] = ()
-    obstacle: str = ""  # the object's name in the robot's collision world
-
-    @property
-    def feasible(self) -> bool:
-        return self.T_base_grasp is not None
-
-    def options(self) -> list[GraspOption]:
-        """The selected grasp, its half-turn variant (if planned) and the fallbacks, in that order."""
-        if self.T_base_grasp is None:
-            return []
-        out = [GraspOption(self.T_base_grasp, self.q_grasp, self.q_pregrasp)]
-        if self.symmetric_about_approach and (self.q_grasp is None or self.q_grasp_flipped is not None):
-            out.append(
-                GraspOption(
-                    flip_about_approach(self.T_base_grasp), self.q_grasp_flipped, self.q_pregrasp_flipped
-                )
-            )
-        return out + list(self.fallbacks)
-
-
-def flip_about_approach(T_base_grasp: np.ndarray) -> np.ndarray:
-    """The grasp turned half a turn about its approach (x) axis: the fingers swapped."""
-    T = np.array(T_base_grasp, dtype=float)
-    T[:3, 1:3] *= -1.0
-    return T
-
-
 class JointMotionPlanner(Protocol):
     """Plans the robot's own joint motion (:class:`sharedgrasp.motion.planner.JointPlanner`)."""
 
@@ -217,56 +142,6 @@ class Placer(Protocol):
     def __call__(self, T_base_ee: np.ndarray) -> np.ndarray | None:
         """The end-effector pose (4x4) to release at, from the hand at ``T_base_ee``; None when
         the held object is not over the box (it is then let go where it is)."""
-
-
-@dataclass(frozen=True)
-class ControlInput:
-    """One tick of operator input, already filtered and mapped into the base frame."""
-
-    t_s: float
-    T_base_hand: np.ndarray  # mapped hand pose (eq. 2-3), 4x4
-    tracking_ok: bool = True
-    trigger: bool = False  # held = close (direct); press = grasp now (assistance)
-    select: int | None = None  # target number chosen this tick (trackpad)
-    abort: bool = False  # abort button held
-
-
-@dataclass(frozen=True)
-class RobotFeedback:
-    """What the controller needs to know about the robot."""
-
-    gripper_closed: bool = False  # fingers have stopped closing (on an object or fully)
-    gripper_opening_m: float = math.nan  # finger gap from the finger encoders [m]
-    T_base_ee: np.ndarray | None = None  # measured end-effector pose (None: assume it follows)
-    q_arm_cmd: np.ndarray | None = None  # the arm's current joint command (7,) [rad]: a planned
-    # joint motion starts there, so the command never jumps
-
-
-@dataclass(frozen=True)
-class Event:
-    t_s: float
-    kind: str  # "transition" or "message"
-    text: str
-    from_state: str = ""
-    to_state: str = ""
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    T_base_ee_cmd: np.ndarray
-    gripper_close: bool
-    state: ControlState
-    alpha: float
-    distance_m: float  # D to the selected target's pre-grasp (nan without a target)
-    target: str | None
-    phase: GraspPhase | None
-    reanchor: bool  # re-anchor the motion mapping at T_base_ee_cmd before following the hand
-    events: tuple[Event, ...]
-    q_posture: np.ndarray | None = None  # preferred IK posture while assisting (else the default)
-    # How far the IK's preferred posture moves from its default towards ``q_posture`` [0-1]: the
-    # robot's share of authority, so the arm turns to the grasp's branch as the robot takes over.
-    posture_weight: float = 1.0
-    q_arm_cmd: np.ndarray | None = None  # a planned joint motion's command: replaces the IK step
 
 
 @dataclass(frozen=True)

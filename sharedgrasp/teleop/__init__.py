@@ -11,9 +11,11 @@ in the filter's dependencies.
 
 from importlib import import_module
 
+# Module (relative to this package, or absolute) -> the names it provides.
 _EXPORTS = {
-    "devices": ("VIVE", "DeviceSample", "InputDevice", "ViveTrackingSpec", "validate_sample"),
-    "filter": ("FilterStatus", "FilteredPose", "KalmanPoseFilter", "PoseFilterConfig"),
+    "sharedgrasp.messages": ("DeviceSample", "FilterStatus", "FilteredPose"),
+    "devices": ("VIVE", "InputDevice", "ViveTrackingSpec", "validate_sample"),
+    "filter": ("KalmanPoseFilter", "PoseFilterConfig"),
     "mapping": ("FilteredHandMapper", "MappingConfig", "MotionMapper"),
     "operator": (
         "LITERATURE_RANGES",
@@ -39,7 +41,7 @@ def __getattr__(name: str):
     module = _MODULE_OF.get(name)
     if module is None:
         raise AttributeError(f"module 'sharedgrasp.teleop' has no attribute {name!r}")
-    return getattr(import_module(f"sharedgrasp.teleop.{module}"), name)
+    return getattr(import_module(module if "." in module else f"sharedgrasp.teleop.{module}"), name)
 
 
 def __dir__() -> list[str]:

@@ -13,15 +13,15 @@ lets such a value through silently and never raises for data a device may legiti
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from sharedgrasp.errors import ConfigError, InputError
+from sharedgrasp.errors import ConfigError
 from sharedgrasp.geometry import QUAT_NORM_TOL
+from sharedgrasp.messages import DeviceSample
 
 
 @dataclass(frozen=True)
@@ -61,97 +61,6 @@ class ViveTrackingSpec:
 
 
 VIVE = ViveTrackingSpec()
-
-
-def _frozen_array(value: object, shape: tuple[int, ...], name: str) -> np.ndarray:
-    arr = np.array(value, dtype=float)
-    if arr.shape != shape:
-        raise InputError(f"{name} must have shape {shape}, got {arr.shape}")
-    arr.setflags(write=False)
-    return arr
-
-
-@dataclass(frozen=True, eq=False)
-class DeviceSample:
-    """One reading of a hand-held VR controller (and optionally the head-mounted display).
-
-    Attributes
-    ----------
-    t_s : float
-        Time stamp of the tracker sample [s] on the device clock.
-    p_tracker_controller : ndarray, shape (3,)
-        Controller position in the tracker frame [m].
-    q_tracker_controller : ndarray, shape (4,)
-        Controller orientation in the tracker frame, unit quaternion (x, y, z, w).
-    tracking_valid : bool
-        False when the device reports lost tracking or the pose failed validation.
-    trigger : float
-        Trigger travel in [0, 1] (0 released, 1 fully pulled).
-    trackpad : tuple of float
-        Thumb position on the trackpad, (x, y) in [-1, 1].
-    trackpad_pressed : bool
-        Whether the trackpad is clicked.
-    select : int or None
-        A discrete selection event (target number chosen on the trackpad), present in exactly
-        one sample per selection.
-    grip_button : bool
-        Whether the grip button is pressed.
-    p_tracker_hmd, q_tracker_hmd : ndarray or None
-        Head-mounted display pose in the tracker frame, if the device reports it.
-    buttons_valid : bool
-        False when a button value was not usable (non-finite trigger/trackpad); the values
-        were then replaced by their released state and the consumer should hold its last
-        gripper command.
-    invalid_reason : str or None
-        Why ``tracking_valid`` or ``buttons_valid`` is False.
-    """
-
-    t_s: float
-    p_tracker_controller: np.ndarray
-    q_tracker_controller: np.ndarray
-    tracking_valid: bool = True
-    trigger: float = 0.0
-    trackpad: tuple[float, float] = (0.0, 0.0)
-    trackpad_pressed: bool = False
-    select: int | None = None
-    grip_button: bool = False
-    p_tracker_hmd: np.ndarray | None = None
-    q_tracker_hmd: np.ndarray | None = None
-    buttons_valid: bool = True
-    invalid_reason: str | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "t_s", float(self.t_s))
-        object.__setattr__(
-            self,
-            "p_tracker_controller",
-            _frozen_array(self.p_tracker_controller, (3,), "p_tracker_controller"),
-        )
-        object.__setattr__(
-            self,
-            "q_tracker_controller",
-            _frozen_array(self.q_tracker_controller, (4,), "q_tracker_controller"),
-        )
-        if (self.p_tracker_hmd is None) != (self.q_tracker_hmd is None):
-            raise InputError("p_tracker_hmd and q_tracker_hmd must be given together or not at all")
-        if self.p_tracker_hmd is not None:
-            object.__setattr__(
-                self, "p_tracker_hmd", _frozen_array(self.p_tracker_hmd, (3,), "p_tracker_hmd")
-            )
-            object.__setattr__(
-                self, "q_tracker_hmd", _frozen_array(self.q_tracker_hmd, (4,), "q_tracker_hmd")
-            )
-        tp = tuple(float(v) for v in self.trackpad)
-        if len(tp) != 2:
-            raise InputError(f"trackpad must be (x, y), got {self.trackpad!r}")
-        object.__setattr__(self, "trackpad", tp)
-        object.__setattr__(self, "trigger", float(self.trigger))
-        if self.select is not None and (isinstance(self.select, bool) or not isinstance(self.select, int)):
-            raise InputError(f"select must be an int or None, got {self.select!r}")
-
-    def replace(self, **changes: object) -> DeviceSample:
-        """A copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
 
 
 @runtime_checkable

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sharedgrasp.errors import ConfigError, SimulationError
-from sharedgrasp.teleop.devices import DeviceSample
+from sharedgrasp.messages import DeviceSample
 
 MAX_LOST_FRAMES = 50  # an Xtion that loses this many frames in a row is broken, not flaky
 

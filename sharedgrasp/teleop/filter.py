@@ -70,7 +70,6 @@ Behaviour on bad data (every case sets ``status`` and ``reason`` in the output)
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
@@ -81,18 +80,8 @@ from scipy.stats import chi2
 
 from sharedgrasp.errors import ConfigError
 from sharedgrasp.geometry import quat_conj, quat_exp, quat_log, quat_mul
-from sharedgrasp.teleop.devices import VIVE, DeviceSample, validate_sample
-
-
-class FilterStatus(enum.Enum):
-    """What the filter did with the latest sample."""
-
-    UNINITIALISED = "uninitialised"  # no valid sample seen yet: no pose
-    TRACKING = "tracking"  # measurement accepted
-    COASTING = "coasting"  # no usable measurement: predicted
-    REJECTED = "rejected"  # measurement failed the gate (or time went backwards): predicted
-    LOST = "lost"  # coasted longer than max_coast_s: holding the last pose
-    REINITIALISED = "reinitialised"  # state reset onto a measurement after a loss or a jump
+from sharedgrasp.messages import DeviceSample, FilteredPose, FilterStatus
+from sharedgrasp.teleop.devices import VIVE, validate_sample
 
 
 @dataclass(frozen=True)
@@ -129,52 +118,6 @@ class PoseFilterConfig:
             raise ConfigError(f"gate_probability must lie in (0.5, 1), got {self.gate_probability!r}")
         if self.reinit_after_rejections < 1:
             raise ConfigError(f"reinit_after_rejections must be >= 1, got {self.reinit_after_rejections!r}")
-
-
-@dataclass(frozen=True, eq=False)
-class FilteredPose:
-    """The filter's estimate after one sample.
-
-    Attributes
-    ----------
-    t_s : float
-        Time of the estimate [s].
-    p_tracker_controller : ndarray, shape (3,), or None
-        Filtered position [m] (None only while ``UNINITIALISED``).
-    q_tracker_controller : ndarray, shape (4,), or None
-        Filtered unit quaternion (x, y, z, w), sign-continuous over time.
-    v_tracker_controller : ndarray, shape (3,), or None
-        Linear velocity [m/s] in the tracker frame.
-    w_tracker_controller : ndarray, shape (3,), or None
-        Angular velocity [rad/s] in the tracker frame.
-    status : FilterStatus
-    coast_s : float
-        Time since the last accepted measurement [s] (0 when tracking).
-    tracking_lost : bool
-        True once ``coast_s`` exceeded the maximum coast time (pose held).
-    offset_jump_m : ndarray, shape (3,), or None
-        On ``REINITIALISED``: the position step applied [m].
-    mahalanobis_sq : tuple of float or None
-        Squared Mahalanobis distances (position, orientation) of the latest measurement.
-    reason : str or None
-        Why the latest sample was not used normally.
-    """
-
-    t_s: float
-    p_tracker_controller: np.ndarray | None
-    q_tracker_controller: np.ndarray | None
-    v_tracker_controller: np.ndarray | None
-    w_tracker_controller: np.ndarray | None
-    status: FilterStatus
-    coast_s: float = 0.0
-    tracking_lost: bool = False
-    offset_jump_m: np.ndarray | None = None
-    mahalanobis_sq: tuple[float, float] | None = None
-    reason: str | None = None
-
-    @property
-    def has_pose(self) -> bool:
-        return self.p_tracker_controller is not None
 
 
 class KalmanPoseFilter:

@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as p
 
 from sharedgrasp.errors import DeviceError
-from sharedgrasp.teleop.devices import DeviceSample
+from sharedgrasp.messages import DeviceSample
 from sharedgrasp.teleop.rate_control import RateControlledPose, RateLimits, WallClock
 
 KEY_IS_DOWN, KEY_WAS_TRIGGERED = p.KEY_IS_DOWN, p.KEY_WAS_TRIGGERED

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -35,9 +34,7 @@ from sharedgrasp.geometry import (
     matrix_from_quat,
     quat_normalized,
 )
-
-if TYPE_CHECKING:
-    from sharedgrasp.teleop.filter import FilteredPose
+from sharedgrasp.messages import FilteredPose, FilterStatus
 
 
 @dataclass(frozen=True)
@@ -193,10 +190,6 @@ class FilteredHandMapper:
     """
 
     def __init__(self, mapper: MotionMapper):
-        # Imported here so that the mapping alone does not load the filter (filterpy, scipy.stats).
-        from sharedgrasp.teleop.filter import FilterStatus
-
-        self._reinitialised = FilterStatus.REINITIALISED
         self.mapper = mapper
         self.T_base_hand: np.ndarray | None = None  # the last command
         self.reanchor_count = 0
@@ -206,7 +199,7 @@ class FilteredHandMapper:
         if not estimate.has_pose:
             return self.T_base_hand
         p, q = estimate.p_tracker_controller, estimate.q_tracker_controller
-        if estimate.status is self._reinitialised and self.T_base_hand is not None:
+        if estimate.status is FilterStatus.REINITIALISED and self.T_base_hand is not None:
             self.mapper.anchor(self.T_base_hand, p, q)
             self.reanchor_count += 1
         self.T_base_hand = self.mapper.map(p, q)

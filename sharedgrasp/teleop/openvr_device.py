@@ -28,7 +28,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sharedgrasp.errors import ConfigError, DeviceError
-from sharedgrasp.teleop.devices import DeviceSample, validate_sample
+from sharedgrasp.messages import DeviceSample
+from sharedgrasp.teleop.devices import validate_sample
 from sharedgrasp.teleop.rate_control import WallClock
 
 EXTRA_HINT = "pip install 'sharedgrasp[openvr]' and install and start SteamVR"

@@ -46,9 +46,9 @@ from sharedgrasp.geometry import (
     quat_log,
     quat_mul,
 )
+from sharedgrasp.messages import DeviceSample
 from sharedgrasp.profiles import minimum_jerk
 from sharedgrasp.teleop.control_view import CONTROL_STATES, ControlView
-from sharedgrasp.teleop.devices import DeviceSample
 from sharedgrasp.teleop.display_perception import DisplayPerception
 from sharedgrasp.teleop.goals import Goal, pick_and_place_goals
 from sharedgrasp.teleop.latency import LatencyBuffer

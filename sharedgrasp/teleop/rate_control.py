@@ -23,7 +23,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sharedgrasp.errors import ConfigError, InputError
-from sharedgrasp.teleop.devices import DeviceSample
+from sharedgrasp.messages import DeviceSample
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from sharedgrasp.errors import AssetError, DeviceError
-from sharedgrasp.teleop.devices import DeviceSample, pose_problem
+from sharedgrasp.messages import DeviceSample
+from sharedgrasp.teleop.devices import pose_problem
 
 POSE_COLUMNS = ("p_x", "p_y", "p_z", "q_x", "q_y", "q_z", "q_w")
 REQUIRED_COLUMNS = ("t_s", *POSE_COLUMNS, "valid", "trigger")

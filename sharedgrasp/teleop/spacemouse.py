@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from sharedgrasp.errors import ConfigError, DeviceError
-from sharedgrasp.teleop.devices import DeviceSample
+from sharedgrasp.messages import DeviceSample
 from sharedgrasp.teleop.rate_control import RateControlledPose, RateLimits, WallClock
 
 EXTRA_HINT = "pip install 'sharedgrasp[spacemouse]' (and the system library libhidapi-hidraw0)"
