@@ -1,8 +1,8 @@
 """Device sample to joint command: the latency a control tick adds behind each input device.
 
-One tick of the run loop reads the device, filters the pose (Kalman), maps it (eq. 2-3), runs the
-shared controller (eq. 11-13, Fig. 7) and one IK step (eq. 5-7): the sample read at the start of a
-tick is in the joint command at its end. Timed per tick, for each device fed synthetic data
+One tick reads the device and runs the teleoperation loop's step: it filters the pose (Kalman),
+maps it (eq. 2-3), runs the shared controller (eq. 11-13, Fig. 7), one IK step (eq. 5-7) and the
+collision guard: the sample read at the start of a tick is in the joint command at its end. Timed per tick, for each device fed synthetic data
 (no pacing to wall time), against the simulated operator in the same run:
 
 - ``keyboard``: a held key through :class:`KeyboardMapping`;
@@ -25,7 +25,7 @@ import pybullet as p
 import pytest
 
 from sharedgrasp.config import from_dict
-from sharedgrasp.messages import ControlInput, RobotFeedback
+from sharedgrasp.messages import RobotState
 from sharedgrasp.pipeline import RunConfig, Session
 from sharedgrasp.teleop.keyboard import KeyboardMapping
 from sharedgrasp.teleop.rate_control import RateControlledPose
@@ -43,8 +43,8 @@ def session():
 
 
 def _start(session):
-    p_hand, q_hand = session.mapper.inverse(session.T_home)
-    return p_hand, q_hand, session.mapper.R_base_tracker
+    p_hand, q_hand = session.loop.mapper.inverse(session.T_home)
+    return p_hand, q_hand, session.loop.mapper.R_base_tracker
 
 
 class _Keyboard:
@@ -120,29 +120,16 @@ DEVICES = {
 
 
 def _tick_chain(session, device):
-    """One tick from the device read to the joint command, as the run loop calls the parts."""
-    state = {"t": 0.0, "q": session.q_cmd.copy()}
-    T_ee = session.robot.link_pose(session.arm.ee_frame)
-    session.mapper.anchor(session.T_home, *_start(session)[:2])
+    """One tick from the device read to the joint command: the teleoperation loop's step, the
+    robot standing still at home with the gripper open."""
+    loop = session.loop
+    state = {"t": 0.0}
+    robot = RobotState(session.robot.link_pose(session.arm.ee_frame), 0.09, False)
+    loop.mapper.anchor(session.T_home, *_start(session)[:2])
 
     def tick():
         t = state["t"]
-        sample = device.read(t)
-        est = session.filter.update(sample)
-        T_hand = session.hand_mapper.update(est)
-        if T_hand is None:
-            T_hand = session.arm.fk(state["q"])
-        out = session.controller.update(
-            ControlInput(
-                t,
-                T_hand,
-                tracking_ok=not est.tracking_lost,
-                trigger=sample.trigger > 0.5,
-                select=sample.select,
-            ),
-            RobotFeedback(gripper_closed=False, gripper_opening_m=0.09, T_base_ee=T_ee),
-        )
-        state["q"] = session.ik.step(state["q"], out.T_base_ee_cmd, DT_S)
+        loop.step(t, device.read(t), robot)
         state["t"] = t + DT_S
 
     return tick

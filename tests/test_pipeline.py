@@ -119,13 +119,15 @@ def test_a_placement_counts_whichever_pending_object_it_is():
     session = Session(config, seed=0)
     try:
         assert [t.name for t in session.tasks] == ["bottle_1", "bottle_3", "bottle_2"]
-        assert session._newly_placed([]) == []
+        monitor = session.monitor
+        assert monitor.newly_placed() == []
         T = session.scene.object_pose("bottle_3")
         T[:3, 3] = [*session.scene.box.center_m[:2], session.scene.box.inner_min_m[2] + 0.01]
         session.scene.set_object_pose("bottle_3", T)
         session.scene.settle(1.0)
-        assert session._newly_placed([]) == ["bottle_3"]
-        assert session._newly_placed([(1.0, "bottle_3")]) == []
-        assert session._pending([(1.0, "bottle_3")]) == ["bottle_1", "bottle_2"]
+        assert monitor.newly_placed() == ["bottle_3"]
+        monitor.placements = [(1.0, "bottle_3")]
+        assert monitor.newly_placed() == []
+        assert monitor.pending() == ["bottle_1", "bottle_2"]
     finally:
         session.close()

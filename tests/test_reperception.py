@@ -21,16 +21,16 @@ def session():
 
 def test_a_target_pushed_3_cm_is_perceived_and_grasped_where_it_stands(session):
     (object_id,) = session.scene.objects
-    target = session.controller.targets[1]
+    target = session.loop.controller.targets[1]
     T_before = target.T_base_grasp.copy()
     pose = session.scene.object_pose(object_id)
     pose[:3, 3] += [0.0, 0.03, 0.0]  # pushed 3 cm to the left
     session.scene.set_object_pose(object_id, pose)
     session.scene.settle(0.3)
-    session._reperceive(target, object_id, 1.0)
-    (record,) = session._reperceptions
+    session.monitor.reperceive(target, object_id, 1.0)
+    (record,) = session.monitor.reperceptions
     assert record["outcome"] == "grasp selected again", record
-    moved = session.controller.targets[1]
+    moved = session.loop.controller.targets[1]
     assert moved.feasible and moved.q_pregrasp is not None
     # The new grasp is on the bottle where it stands now: its axis passes within 1 cm of the grasp
     # point (the grasp frame is on the bottle's axis), 3 cm from the old one.
@@ -44,9 +44,9 @@ def test_a_target_pushed_3_cm_is_perceived_and_grasped_where_it_stands(session):
 
 def test_an_object_that_is_gone_loses_its_assistance_with_the_reason(session):
     (object_id,) = session.scene.objects
-    target = session.controller.targets[1]
+    target = session.loop.controller.targets[1]
     pose = session.scene.object_pose(object_id)
     pose[:3, 3] += [0.0, 0.0, -0.6]  # under the table: nothing to see where it stood
     session.scene.set_object_pose(object_id, pose)
-    session._reperceive(target, object_id, 2.0)
-    assert session._reperceptions[-1]["outcome"] == "not seen near where it stood"
+    session.monitor.reperceive(target, object_id, 2.0)
+    assert session.monitor.reperceptions[-1]["outcome"] == "not seen near where it stood"

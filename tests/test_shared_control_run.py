@@ -121,7 +121,7 @@ def test_a_target_knocked_over_during_the_approach_loses_its_grasp():
         session.close()
     texts = [e.text for e in result.events]
     assert any("knocked over" in t for t in texts), texts
-    assert not session.controller.targets[1].feasible
+    assert not session.loop.controller.targets[1].feasible
     states = list(result.trajectory.column("state"))
     assert "grasping" not in states[160:]  # no automatic grasp of a fallen bottle
 
@@ -130,14 +130,14 @@ def test_an_upright_bottle_pushed_aside_is_looked_at_again_and_keeps_a_grasp(cap
     """Slide bottle #1 5 cm sideways, upright, while the operator approaches it: the grasp is
     declared stale, the bottle is perceived again where it now stands (a fresh Xtion frame,
     compensation, selection) and gets a grasp there, so the assistance stays available."""
-    caplog.set_level(logging.INFO, logger="sharedgrasp.pipeline")
+    caplog.set_level(logging.INFO, logger="sharedgrasp")
     config = from_dict(
         RunConfig, {"scenario": "single", "condition": "sc", "repetitions": 1, "max_duration_s": 2.0}
     )
     session = Session(config, seed=0)
     operator = session.device
     shift = np.array([0.0, 0.05, 0.0])
-    before = session.controller.targets[1].T_base_grasp.copy()
+    before = session.loop.controller.targets[1].T_base_grasp.copy()
 
     class PushingOperator:
         done = False
@@ -160,7 +160,7 @@ def test_an_upright_bottle_pushed_aside_is_looked_at_again_and_keeps_a_grasp(cap
     finally:
         session.close()
     assert "moved 5.0 cm" in caplog.text and "grasp selected again" in caplog.text
-    after = session.controller.targets[1]
+    after = session.loop.controller.targets[1]
     assert after.feasible and after.q_pregrasp is not None
     assert np.linalg.norm(after.T_base_grasp[:2, 3] - p_axis) < 0.01  # on the bottle where it stands
     assert np.linalg.norm(after.T_base_grasp[:2, 3] - before[:2, 3]) > 0.03
@@ -195,17 +195,17 @@ def test_a_bottle_put_back_for_the_next_pick_is_back_in_the_robots_collision_wor
     """Experiment 1: carried into the box the bottle leaves the collision world; put back by the
     experimenter it must be there again, at its first perceived pose, with its first target."""
     with short_session("single", "sc") as session:
-        ((number, object_id),) = session._object_of_target.items()
+        ((number, object_id),) = session.monitor.object_of_target.items()
         first = next(o for o in session.plan.objects if o.target.number == number)
         world = session.motion.world
         assert first.obstacle.name in world.obstacles
         world.remove_obstacle(first.obstacle.name)  # carried into the box
-        session.controller.invalidate_target(number, "knocked over")
-        session._planned_xy[object_id] = session._planned_xy[object_id] + 0.05
-        session._put_back(object_id)
+        session.loop.controller.invalidate_target(number, "knocked over")
+        session.monitor.planned_xy[object_id] = session.monitor.planned_xy[object_id] + 0.05
+        session.monitor.put_back(object_id)
         assert world.obstacles[first.obstacle.name] is first.obstacle
-        assert session.controller.targets[number] is first.target and first.target.feasible
-        assert np.allclose(session._planned_xy[object_id], session.scene.object_pose(object_id)[:2, 3])
+        assert session.loop.controller.targets[number] is first.target and first.target.feasible
+        assert np.allclose(session.monitor.planned_xy[object_id], session.scene.object_pose(object_id)[:2, 3])
 
 
 def test_a_bottle_picked_again_is_watched_for_disturbances_once_put_back():
@@ -214,13 +214,15 @@ def test_a_bottle_picked_again_is_watched_for_disturbances_once_put_back():
         object_id = session.tasks[0].name
         placements = [(10.0, object_id)]
         out = control_output("grasping", alpha=0.0)
-        released_at = {object_id: 0.0}  # put back long ago
-        session._monitor_disturbances(20.0, out, placements, released_at)
+        monitor = session.monitor
+        monitor.placements = placements
+        monitor.released_at = {object_id: 0.0}  # put back long ago
+        monitor.watch_disturbances(20.0, out)
         T = session.scene.object_pose(object_id)
         T[0, 3] += 0.03
         session.scene.set_object_pose(object_id, T)
-        session._monitor_disturbances(20.1, out, placements, released_at)
-        (event,) = session._disturbances.events
+        monitor.watch_disturbances(20.1, out)
+        (event,) = monitor.disturbances.events
         assert event["object"] == object_id and event["by"] == "robot" and event["moved_m"] > 0.025
 
 
@@ -229,37 +231,39 @@ def test_a_fallen_bottle_of_experiment_1_fails_its_pick_and_is_put_back_for_the_
     with short_session("single", "hmd") as session:
         object_id = session.tasks[0].name
         home = session.scene.object_pose(object_id)
-        home_poses = {object_id: home.copy()}
+        monitor = session.monitor
+        monitor.home_poses = {object_id: home.copy()}
         # Upright and still: nothing happens.
-        session._put_back_fallen(1.0, out, [], home_poses, {})
-        assert session._failed_picks == [] and len(session._pending([])) == 5
+        monitor.put_back_fallen(1.0, out)
+        assert session.monitor.failed_picks == [] and len(session.monitor.pending()) == 5
         # Lying on the table beside its place, at rest.
         session.scene.set_object_pose(object_id, lying(home, (0.15, 0.0, 0.04)))
-        session._put_back_fallen(2.0, out, [], home_poses, {})
-        (pick,) = session._failed_picks
+        monitor.put_back_fallen(2.0, out)
+        (pick,) = session.monitor.failed_picks
         assert pick["object"] == object_id and "knocked over" in pick["reason"]
-        assert len(session._pending([])) == 4  # one grasp spent
+        assert len(session.monitor.pending()) == 4  # one grasp spent
         # The operator goes home, the pick's last goal, before the next pick.
         goals = session.device.goals
         assert goals[session.device.goal_index].label == "home"
         assert goals[session.device.goal_index + 1].select is not None
         # The arm far from the bottle's place but moving (on its way home): not yet.
         assert not session.scene.near_robot(object_id, 0.15)
-        session.q_cmd = session.q_cmd + 0.02
-        session._put_back_fallen(2.1, out, [], home_poses, {})
+        session.loop.q_cmd_rad = session.loop.q_cmd_rad + 0.02
+        monitor.put_back_fallen(2.1, out)
         assert not np.allclose(session.scene.object_pose(object_id), home, atol=1e-6)
         # Still at the next look: stood back up, once.
-        session._put_back_fallen(2.2, out, [], home_poses, {})
+        monitor.put_back_fallen(2.2, out)
         assert np.allclose(session.scene.object_pose(object_id), home, atol=1e-6)
-        session._put_back_fallen(2.3, out, [], home_poses, {})
-        assert len(session._failed_picks) == 1
+        monitor.put_back_fallen(2.3, out)
+        assert len(session.monitor.failed_picks) == 1
     # In experiment 2 (each bottle once) a fallen bottle stays where it fell.
     with short_session("multi", "hmd") as session:
         object_id = session.tasks[0].name
         home = session.scene.object_pose(object_id)
         session.scene.set_object_pose(object_id, lying(home))
-        session._put_back_fallen(2.0, out, [], {object_id: home}, {})
-        assert session._failed_picks == []
+        session.monitor.home_poses = {object_id: home}
+        session.monitor.put_back_fallen(2.0, out)
+        assert session.monitor.failed_picks == []
         assert np.allclose(session.scene.object_pose(object_id), lying(home))
 
 
@@ -271,10 +275,10 @@ def test_an_object_let_go_over_the_box_and_not_placed_after_is_reported_as_falle
         p_ee = session.robot.link_pose(session.arm.ee_frame)[:3, 3]
         T[:3, 3] = p_ee - (session.scene.object_centroid(name) - T[:3, 3])
         session.scene.set_object_pose(name, T)
-        session._note_release(1.0)
-        assert session._releases_over_box == []
-        session._releases_over_box = [(1.0, "bottle_1"), (2.0, "bottle_2")]
-        assert session._fell_out_of_box([(1.5, "bottle_1")]) == [{"t_s": 2.0, "object": "bottle_2"}]
-        assert session._fell_out_of_box([(0.5, "bottle_1"), (2.5, "bottle_2")]) == [
-            {"t_s": 1.0, "object": "bottle_1"}
-        ]
+        session.monitor.note_release(1.0)
+        assert session.monitor.releases_over_box == []
+        session.monitor.releases_over_box = [(1.0, "bottle_1"), (2.0, "bottle_2")]
+        session.monitor.placements = [(1.5, "bottle_1")]
+        assert session.monitor.fell_out_of_box() == [{"t_s": 2.0, "object": "bottle_2"}]
+        session.monitor.placements = [(0.5, "bottle_1"), (2.5, "bottle_2")]
+        assert session.monitor.fell_out_of_box() == [{"t_s": 1.0, "object": "bottle_1"}]

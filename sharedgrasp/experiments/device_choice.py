@@ -90,9 +90,9 @@ class DeviceChoice:
     def _build(self, session):
         from sharedgrasp.teleop.rate_control import WallClock
 
-        p_hand, q_hand = session.mapper.inverse(session.T_home)  # where the mapping is anchored
-        R_base_tracker = session.mapper.R_base_tracker
-        n_targets = max(1, len(session.controller.targets))
+        p_hand, q_hand = session.loop.mapper.inverse(session.T_home)  # where the mapping is anchored
+        R_base_tracker = session.loop.mapper.R_base_tracker
+        n_targets = max(1, len(session.loop.controller.targets))
         if self.name == "keyboard":
             from sharedgrasp.teleop.keyboard import KeyboardDevice, PybulletKeySource
 
