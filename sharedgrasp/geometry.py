@@ -310,6 +310,30 @@ def slerp_rotation(R_a: np.ndarray, R_b: np.ndarray, s: float) -> np.ndarray:
     return R_a @ pin.exp3(s * pin.log3(R_a.T @ R_b))
 
 
+def slerp_rotation_nearest(R_a: np.ndarray, R_b: np.ndarray, s: float, R_near: np.ndarray) -> np.ndarray:
+    """``slerp_rotation(R_a, R_b, s)``, or the same interpolation the other way round (the
+    rotation from ``R_a`` to ``R_b`` by ``2 pi - theta`` about the opposite axis) when that lands
+    nearer ``R_near``.
+
+    The geodesic's direction flips when ``R_a`` turns through the rotation opposite ``R_b``
+    (theta passing pi), so a blend recomputed each tick from a turning ``R_a`` jumps there by up
+    to ``2 pi s``; given the previous tick's result as ``R_near`` it stays on the side it was on
+    and moves continuously (and keeps to it while ``R_a`` turns on, until the short way is the
+    nearer again). Wherever the short way is the nearer, the result is ``slerp_rotation``'s, to
+    the bit.
+    """
+    s = float(np.clip(s, 0.0, 1.0))
+    R_short = slerp_rotation(R_a, R_b, s)
+    if s == 0.0 or s == 1.0:
+        return R_short
+    omega = pin.log3(R_a.T @ R_b)
+    theta = float(np.linalg.norm(omega))
+    if theta < 1e-9:  # the same rotation: no way round
+        return R_short
+    R_long = R_a @ pin.exp3(s * omega * (1.0 - 2.0 * math.pi / theta))
+    return R_long if rotation_angle(R_long, R_near) < rotation_angle(R_short, R_near) else R_short
+
+
 def interpolate_pose(T_a: np.ndarray, T_b: np.ndarray, s: float) -> np.ndarray:
     """Pose on the straight line / geodesic from ``T_a`` to ``T_b`` at fraction ``s``."""
     p = (1.0 - s) * T_a[:3, 3] + s * T_b[:3, 3]

@@ -75,6 +75,32 @@ def test_blend_endpoints_and_slerp_midpoint():
     assert rotation_angle(mid[:3, :3], R_g) == pytest.approx(0.25 * total, abs=1e-9)
 
 
+def test_blend_stays_continuous_while_the_hand_turns_through_the_opposite_of_the_goal():
+    """The hand turns at 0.01 rad per tick about z through the orientation opposite the goal's
+    (theta passing pi): recomputed from scratch, the half-way blend jumps by about pi in one
+    tick; given the previous command it moves by at most the hand's own turn per tick (half of
+    it on the near side, a little over on the far side) and where no flip is near it is the
+    plain blend to the bit."""
+    T_g = make_pose(np.eye(3), np.zeros(3))
+    steps = np.arange(-60, 61) * 0.01
+    hands = [make_pose(Rotation.from_rotvec([0.0, 0.0, np.pi + a]).as_matrix(), np.zeros(3)) for a in steps]
+    fresh = [blend_sigmoid_slerp(T_h, T_g, 0.5) for T_h in hands]
+    jumps_fresh = [rotation_angle(a[:3, :3], b[:3, :3]) for a, b in zip(fresh, fresh[1:], strict=False)]
+    assert max(jumps_fresh) > 3.0
+    previous, kept = None, []
+    for T_h in hands:
+        previous = blend_sigmoid_slerp(T_h, T_g, 0.5, previous)
+        kept.append(previous)
+    jumps_kept = [rotation_angle(a[:3, :3], b[:3, :3]) for a, b in zip(kept, kept[1:], strict=False)]
+    assert max(jumps_kept) <= 0.01 + 1e-9
+    # Before the flip the command is the plain blend, bit for bit; after it, the far side's.
+    np.testing.assert_array_equal(kept[0], fresh[0])
+    assert rotation_angle(kept[-1][:3, :3], fresh[-1][:3, :3]) > 3.0
+    # Far from any flip the previous command changes nothing.
+    T_h = make_pose(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix(), np.ones(3))
+    np.testing.assert_array_equal(blend_sigmoid_slerp(T_h, T_g, 0.4, T_h), blend_sigmoid_slerp(T_h, T_g, 0.4))
+
+
 # -- the state machine ---------------------------------------------------------------------------
 class Plant:
     """A perfect robot plus a motion mapping that re-anchors like the real one."""

@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from sharedgrasp.errors import ConfigError
-from sharedgrasp.geometry import make_pose, slerp_rotation
+from sharedgrasp.geometry import make_pose, slerp_rotation, slerp_rotation_nearest
 
 ASSIST_RADIUS_M = 0.3  # d in eq. 11: assistance starts within 0.3 m of the pre-grasp (paper III.C)
 
@@ -37,15 +37,32 @@ class ArbitrationPolicy(Protocol):
         """Operator authority alpha in [0, 1] at hand-to-pre-grasp distance ``distance_m``."""
         ...
 
-    def blend(self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float) -> np.ndarray:
-        """Commanded end-effector pose from the operator's and the robot's poses."""
+    def blend(
+        self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float, T_base_previous=None
+    ) -> np.ndarray:
+        """Commanded end-effector pose from the operator's and the robot's poses;
+        ``T_base_previous`` is the previous tick's command (None on the first), for a blend that
+        must stay continuous."""
         ...
 
 
-def blend_sigmoid_slerp(T_base_hand: np.ndarray, T_base_goal: np.ndarray, alpha: float) -> np.ndarray:
-    """eq. (12) p_e = (1 - alpha) p_g + alpha p_h;  eq. (13) R_e = SLERP(R_h, R_g, 1 - alpha)."""
+def blend_sigmoid_slerp(
+    T_base_hand: np.ndarray, T_base_goal: np.ndarray, alpha: float, T_base_previous=None
+) -> np.ndarray:
+    """eq. (12) p_e = (1 - alpha) p_g + alpha p_h;  eq. (13) R_e = SLERP(R_h, R_g, 1 - alpha).
+
+    SLERP takes the short way from the hand's orientation to the goal's, which flips side as the
+    hand turns through the orientation opposite the goal's: recomputed each tick, the command
+    would jump there (measured: 2.5-3.1 rad in one tick, in 6 of the 40 SC trials of the
+    default study, the arm then 140-150 degrees off its command for over a second). Given the
+    previous command, the blend keeps to the side it was on (``slerp_rotation_nearest``).
+    """
     p = (1.0 - alpha) * T_base_goal[:3, 3] + alpha * T_base_hand[:3, 3]
-    R = slerp_rotation(T_base_hand[:3, :3], T_base_goal[:3, :3], 1.0 - alpha)
+    R_h, R_g, s = T_base_hand[:3, :3], T_base_goal[:3, :3], 1.0 - alpha
+    if T_base_previous is None:
+        R = slerp_rotation(R_h, R_g, s)
+    else:
+        R = slerp_rotation_nearest(R_h, R_g, s, np.asarray(T_base_previous)[:3, :3])
     return make_pose(R, p)
 
 
@@ -82,8 +99,10 @@ class SigmoidSlerpPolicy:
         s0, s1 = self._logistic(0.0), self._logistic(1.0)
         return min(max((self._logistic(a) - s0) / (s1 - s0), 0.0), 1.0)  # eq. (11), corrected
 
-    def blend(self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float) -> np.ndarray:
-        return blend_sigmoid_slerp(T_base_hand, T_base_pregrasp, alpha)
+    def blend(
+        self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float, T_base_previous=None
+    ) -> np.ndarray:
+        return blend_sigmoid_slerp(T_base_hand, T_base_pregrasp, alpha, T_base_previous)
 
 
 @dataclass(frozen=True)
@@ -96,7 +115,9 @@ class DirectPolicy:
     def authority(self, distance_m: float) -> float:
         return 1.0
 
-    def blend(self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float) -> np.ndarray:
+    def blend(
+        self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float, T_base_previous=None
+    ) -> np.ndarray:
         return T_base_hand.copy()
 
 
@@ -119,8 +140,10 @@ class FixedAlphaPolicy:
     def authority(self, distance_m: float) -> float:
         return self.alpha if math.isfinite(distance_m) and distance_m < self.radius_m else 1.0
 
-    def blend(self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float) -> np.ndarray:
-        return blend_sigmoid_slerp(T_base_hand, T_base_pregrasp, alpha)
+    def blend(
+        self, T_base_hand: np.ndarray, T_base_pregrasp: np.ndarray, alpha: float, T_base_previous=None
+    ) -> np.ndarray:
+        return blend_sigmoid_slerp(T_base_hand, T_base_pregrasp, alpha, T_base_previous)
 
 
 POLICIES = {"sigmoid": SigmoidSlerpPolicy, "direct": DirectPolicy, "fixed": FixedAlphaPolicy}

@@ -382,7 +382,7 @@ class SharedController:
         if self._last_t_s is not None:
             dt = max(inp.t_s - self._last_t_s, 0.0)
             alpha = max(alpha, self._last_alpha - self.config.max_authority_rate_per_s * dt)
-        T_cmd = self.policy.blend(inp.T_base_hand, self._pregrasp(), alpha)  # eq. (12)-(13)
+        T_cmd = self.policy.blend(inp.T_base_hand, self._pregrasp(), alpha, self._last_cmd)  # eq. (12)-(13)
         if distance < self.config.grasp_radius_m or rise:
             why = "trigger pressed" if rise else f"hand within {self.config.grasp_radius_m} m"
             if not self._take_over(inp.t_s, T_cmd, fb):
