@@ -29,8 +29,9 @@ ROTATION_TOL = 1e-6
 # A quaternion whose norm is within this of 1 is renormalised (float32 round-off of a device
 # driver is about 1e-7); anything further off is a corrupt pose.
 QUAT_NORM_TOL = 1e-3
-# Within this of pi [rad], a rotation's log takes its axis from the symmetric part of the matrix.
-NEAR_PI_RAD = 1e-3
+# Within this of pi [rad], a rotation's log takes its axis from the symmetric part of the matrix
+# (at 1e-3 the skew-part formula was still 1.8e-9 off in the exp/log round trip, just outside it).
+NEAR_PI_RAD = 1e-2
 # The last row of a pose must be [0, 0, 0, 1] within this (it is built, never measured).
 LAST_ROW_TOL = 1e-12
 
