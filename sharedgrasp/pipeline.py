@@ -51,6 +51,7 @@ from sharedgrasp.tasks import (
 from sharedgrasp.teleop.devices import InputDevice
 from sharedgrasp.teleop.faults import FaultConfig, FaultyDevice, FaultyXtion
 from sharedgrasp.teleop.filter import KalmanPoseFilter, PoseFilterConfig
+from sharedgrasp.teleop.head import HeadLimits, HeadTrace, HeadTracker
 from sharedgrasp.teleop.mapping import MappingConfig, MotionMapper
 from sharedgrasp.teleop.operator import ControlView, OperatorParams, SimulatedOperator, pick_and_place_goals
 from sharedgrasp.teleop.placing import place_view_in_scene
@@ -170,11 +171,18 @@ class Session:
         *,
         gui: bool = False,
         device: InputDevice | Callable[[Session], InputDevice] | None = None,
+        head_follows_headset: bool = False,
     ):
         """``device`` replaces the simulated operator (e.g. a :class:`ReplayDevice` or a real VR
         controller); its samples are expected in the same tracker frame and start pose. A callable
         is a factory called with the built session (for a device that needs its GUI client, robot
-        or motion mapping, e.g. the keyboard)."""
+        or motion mapping, e.g. the keyboard).
+
+        ``head_follows_headset``: the device's headset pose (``q_tracker_hmd``) is the operator's
+        head (a person wearing a tracked HMD, ``run --device openvr``). Under SC and HMD, where
+        the operator wears it (paper, section IV.A), the robot's head then follows it once the
+        loop runs (:meth:`_follow_headset`); the start-up perception has already looked at the
+        scene's predefined angle. Under LCD, and by default, the head holds that angle."""
         config.validate()
         self.config = config
         self.seed = seed
@@ -227,15 +235,26 @@ class Session:
             box_placer=box_placer, guard=CollisionGuard(world, config.guard) if guarded else None,
             branch=branch,
         )  # fmt: skip
+        self.head = self._head_tracker(mapper) if head_follows_headset else None
+        self.head_trace: HeadTrace | None = None
         self.monitor = SceneMonitor(
             self.scene, self.arm, self.loop, self.tasks, plan=self.plan, planner=self._planner,
             xtion=self._xtion, plan_context=self._plan_context, on_failed_pick=self._pick_failed,
+            head_moves=self.head is not None,
         )  # fmt: skip
         if device is not None and not isinstance(device, InputDevice):
             device = device(self)
         self.device: InputDevice = device or self._simulated_operator(p_hand0, q_hand0)
         if config.faults.device_faults:
             self.device = FaultyDevice(self.device, config.faults, seed)
+
+    def _head_tracker(self, mapper: MotionMapper) -> HeadTracker | None:
+        """The head's tracker of the headset when the condition shows the view in the HMD (SC,
+        HMD), else None. It shares the arm mapping's tracker calibration, so looking and moving
+        the hand "forward" mean the same robot direction, and starts from the head's angles."""
+        if CONDITION_DISPLAY[self.config.condition] != "stereo":
+            return None
+        return HeadTracker(HeadLimits.from_urdf(self.robot.urdf_path), R_base_tracker=mapper.R_base_tracker)
 
     def _pick_failed(self, t_s: float) -> None:
         """A pick failed by a fall: a device that can be told so (the simulated operator) goes
@@ -386,11 +405,15 @@ class Session:
         t_s, t_done, t_operator_done = 0.0, math.nan, math.nan
         wall0 = time.perf_counter()
         self.robot.reset_arm(loop.q_cmd_rad)
+        if self.head is not None:  # from the head's angle, at the joints' speed limits
+            self.head.start_at(*self.robot.head_q())
+            self.head_trace = HeadTrace()
         n_ticks = int(self.config.max_duration_s / self.dt_s)
         for tick in range(n_ticks):
             sample = self.device.read(t_s)
             command = loop.step(t_s, sample, self._measured())
             self._command_robot(t_s, command)
+            self._follow_headset(sample)
             self.world.step_for(self.dt_s)
             t_s = (tick + 1) * self.dt_s
             excepted = loop.guard_excepted(command.control.state.value) if loop.guard is not None else ""
@@ -420,6 +443,8 @@ class Session:
             branch_summary=loop.branch.summary() if loop.branch is not None else None,
             guard_active=loop.guard is not None, guard_stats=loop.guard_stats,
         )  # fmt: skip
+        if self.head_trace is not None:
+            summary["head"] = self.head_trace.summary()
         faults = self._fault_summary()
         if faults is not None:
             summary["faults"] = faults
@@ -434,6 +459,16 @@ class Session:
             if not command.gripper_close:
                 self.monitor.note_release(t_s)
             gripper.close() if command.gripper_close else gripper.open()
+
+    def _follow_headset(self, sample) -> None:
+        """Turn the robot's head towards where the headset looks (within the joints' limits and
+        speed limits); the head cameras (ZED Mini, Xtion) render from its live pose. A sample
+        without a headset pose (lost, or a device without one) leaves the head where it is."""
+        if self.head is None or sample.q_tracker_hmd is None:
+            return
+        command = self.head.update(sample.q_tracker_hmd, self.dt_s)
+        self.robot.command_head(command.pan_rad, command.tilt_rad)
+        self.head_trace.add(command)
 
     def _fault_summary(self) -> dict | None:
         """What the injected faults did (None without faults)."""

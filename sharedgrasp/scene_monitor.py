@@ -65,6 +65,10 @@ class SceneMonitor:
         arguments the plan was made with (under assistance).
     on_failed_pick : callable, optional
         ``(t_s)``: told when a pick failed by a fall (the simulated operator goes home).
+    head_moves : bool
+        The head follows the operator's headset: a fresh look at a moved object waits until the
+        object is in the Xtion's image (the look is taken at the head's current pose); False,
+        the head holds the angle the first look was taken at.
     """
 
     def __init__(
@@ -79,10 +83,12 @@ class SceneMonitor:
         xtion=None,
         plan_context: dict | None = None,
         on_failed_pick: Callable[[float], None] | None = None,
+        head_moves: bool = False,
     ):
         self.scene, self.arm, self.loop, self.tasks, self.plan = scene, arm, loop, tasks, plan
         self._planner, self._xtion, self._plan_context = planner, xtion, plan_context or {}
         self.on_failed_pick = on_failed_pick
+        self.head_moves = head_moves
         # Which scene object each planned target is: the number shown nearest to where the object
         # stood (the same rule the operator reads it by).
         self.planned_xy = {oid: scene.object_pose(oid)[:2, 3].copy() for oid in scene.objects}
@@ -226,6 +232,8 @@ class SceneMonitor:
             np.linalg.norm(p_hand - self.scene.object_pose(object_id)[:2, 3]) > REPERCEIVE_HAND_CLEAR_M
         )
         if looks < MAX_REPERCEPTIONS and hand_clear and self.scene.object_speed(object_id) < REST_SPEED_M_S:
+            if self.head_moves and not self._xtion.sees(self.scene.object_centroid(object_id)):
+                return  # the operator looks elsewhere: look when the head turns to it
             self.reperceive(target, object_id, t_s)
 
     def reperceive(self, target: GraspTarget, object_id: str, t_s: float) -> None:

@@ -59,6 +59,12 @@ class DeviceChoice:
     def simulated(self) -> bool:
         return self.name == "simulated"
 
+    @property
+    def head_follows_headset(self) -> bool:
+        """The device's headset pose is the operator's head (OpenVR): the session's robot head
+        follows it under SC and HMD (:class:`~sharedgrasp.pipeline.Session`)."""
+        return self.name == "openvr"
+
     def open(self) -> None:
         """Open the hardware before the session is built (perception takes seconds), so a missing
         display, library or device fails at once with a one-line reason (DeviceError)."""

@@ -30,6 +30,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def recorded_device(record) -> str:
+    """The ``run --device`` that drove a recorded session ("simulated" when not recorded)."""
+    return str(record.extra.get("device", "simulated"))
+
+
 def replay_session(session_path, *, condition=None, policy=None):
     """Replay a session; returns ``(recorded SessionRecord, replay config, RunResult, operator-free
     session object, SceneTracks or None)`` (the tracks of the replay's Foxglove channels, when
@@ -62,7 +67,13 @@ def replay_session(session_path, *, condition=None, policy=None):
         changes["policy"] = policy
     config = dataclasses.replace(config, **changes)
     config.validate()
-    session = Session(config, record.seed, device=SessionInput.from_session(record))
+    # A person's headset drove the recorded head (OpenVR): the replay's head follows it too.
+    session = Session(
+        config,
+        record.seed,
+        device=SessionInput.from_session(record),
+        head_follows_headset=recorded_device(record) == "openvr",
+    )
     try:
         tracker = SceneTracker(session.robot, session.scene) if foxglove_channels.available() else None
         result = session.run(recorder=tracker)
@@ -94,7 +105,10 @@ def main(args: argparse.Namespace) -> int:
         config=to_dict(config),
         seed=record.seed,
         control_dt_s=session.dt_s,
-        extra={"replay_of": {"session": str(args.session), "condition": recorded.get("condition")}},
+        extra={
+            "device": recorded_device(record),
+            "replay_of": {"session": str(args.session), "condition": recorded.get("condition")},
+        },
         scene=tracks,
     )
     session_file = write_session(new_session_path(out, "session"), replay_record)

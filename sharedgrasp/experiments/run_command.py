@@ -106,7 +106,13 @@ def main(args: argparse.Namespace) -> int:
     if record is not None:
         record.validate()
     try:
-        session = Session(config, args.seed, gui=args.gui, device=device.factory())
+        session = Session(
+            config,
+            args.seed,
+            gui=args.gui,
+            device=device.factory(),
+            head_follows_headset=device.head_follows_headset,
+        )
         try:
             recorders, tracker = _recorders(session, config.condition, out, record, device.window)
             result = _run_with_progress(session, config.max_duration_s, RecorderGroup(recorders), tqdm)

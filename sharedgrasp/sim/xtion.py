@@ -35,7 +35,14 @@ import cv2
 import numpy as np
 
 from sharedgrasp.errors import ConfigError
-from sharedgrasp.sim.camera import PinholeCamera, PinholeIntrinsics, RendererChoice, deproject, pixel_rays
+from sharedgrasp.sim.camera import (
+    PinholeCamera,
+    PinholeIntrinsics,
+    RendererChoice,
+    deproject,
+    pixel_rays,
+    project_points,
+)
 
 
 @dataclass(frozen=True)
@@ -327,6 +334,14 @@ class Xtion:
     @property
     def intrinsics(self) -> PinholeIntrinsics:
         return self.camera.intrinsics
+
+    def sees(self, p_base_m: np.ndarray) -> bool:
+        """Whether a point [m] (base frame) lies inside the image and the depth range at the live
+        head pose (occlusion aside): a head that moves can look away from an object."""
+        uv, z_m = project_points(np.reshape(p_base_m, (1, 3)), self.intrinsics, self.camera.current_pose())
+        k, (u, v), z = self.intrinsics, uv[0], float(z_m[0])
+        in_range = self.config.min_range_m <= z <= self.config.max_range_m
+        return bool(in_range and 0.0 <= u <= k.width - 1 and 0.0 <= v <= k.height - 1)
 
     def capture(self, *, segmentation: bool = False) -> XtionFrame:
         """Render at the live head pose and return the measured depth image and cloud."""

@@ -9,8 +9,11 @@ one tracker frame.
 
 The head has no roll: the gaze direction's azimuth becomes the pan (``head_1_joint``, about the
 vertical, positive to the left) and its elevation the tilt (``head_2_joint``, positive up), each
-clamped to the joint limits read from the robot description. Experiments fix the head at a
-predefined angle instead (paper, section IV): mode ``"fixed"``.
+clamped to the joint limits read from the robot description, and moved at most at the joints'
+speed limits per control tick (:meth:`HeadTracker.update`). A session whose operator wears a
+tracked headset (``run --device openvr`` under SC or HMD) drives the head this way
+(:class:`sharedgrasp.pipeline.Session`). The simulated experiments fix the head at a predefined
+angle instead (paper, section IV): mode ``"fixed"``, or simply no tracker.
 """
 
 from __future__ import annotations
@@ -142,6 +145,13 @@ class HeadTracker:
         self.yaw_offset_rad = 0.0
         self._last: HeadCommand | None = None
 
+    def start_at(self, pan_rad: float, tilt_rad: float) -> None:
+        """Take the head's current angles [rad] as the last command, so the first :meth:`update`
+        moves from where the head is at the joints' speed limits instead of jumping."""
+        self._last = HeadCommand(
+            self.limits.pan.clip(float(pan_rad)), self.limits.tilt.clip(float(tilt_rad)), False
+        )
+
     def recenter(self, q_tracker_hmd: np.ndarray) -> None:
         """Make the operator's current heading the robot's straight-ahead (yaw only; pitch stays level-referenced)."""
         self.yaw_offset_rad = hmd_yaw_pitch(q_tracker_hmd, self.R_base_tracker)[0]
@@ -175,3 +185,35 @@ class HeadTracker:
             goal = HeadCommand(pan, tilt, goal.clamped)
         self._last = goal
         return goal
+
+
+class HeadTrace:
+    """What the head did while it followed the headset, for a run's summary."""
+
+    def __init__(self):
+        self.ticks = 0
+        self.ticks_clamped = 0
+        self._pan_rad: list[float] = []
+        self._tilt_rad: list[float] = []
+
+    def add(self, command: HeadCommand) -> None:
+        """One tick's head command."""
+        self.ticks += 1
+        self.ticks_clamped += int(command.clamped)
+        self._pan_rad.append(command.pan_rad)
+        self._tilt_rad.append(command.tilt_rad)
+
+    def summary(self) -> dict:
+        """Ticks commanded, ticks a joint limit cut the headset's angle, and the pan and tilt
+        ranges commanded [rad] (None before the first command)."""
+
+        def span(values: list[float]) -> list[float] | None:
+            return [round(min(values), 4), round(max(values), 4)] if values else None
+
+        return {
+            "follows_headset": True,
+            "ticks_commanded": self.ticks,
+            "ticks_clamped": self.ticks_clamped,
+            "pan_range_rad": span(self._pan_rad),
+            "tilt_range_rad": span(self._tilt_rad),
+        }

@@ -9,8 +9,9 @@ y up, -z forward):
 - its trackpad (axis 0, x and y in [-1, 1]) and click: a click selects a target by where the
   thumb is, the pad's width split left to right into one strip per target (#1 at the left);
 - its grip button: abort;
-- the headset's pose (device 0), reported as ``p/q_tracker_hmd`` for the robot head
-  (:mod:`sharedgrasp.teleop.head`).
+- the headset's pose (device 0), reported as ``p/q_tracker_hmd``: under SC and HMD the robot's
+  head follows it (:mod:`sharedgrasp.teleop.head`, ``Session(head_follows_headset=True)``, which
+  ``run --device openvr`` sets).
 
 Not done: the HMD condition's stereo view is not submitted to the headset (that needs an
 OpenGL texture per eye through ``IVRCompositor.submit``); the operator watches the view window.
