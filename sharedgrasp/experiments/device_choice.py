@@ -6,7 +6,7 @@ virtual or tracked hand where the session anchored the motion mapping (the arm's
 moves along the mapping's tracker calibration, and numbers targets as the session's controller
 does. A person driving needs to see the condition's view: the keyboard opens the operator's
 window (:mod:`sharedgrasp.teleop.window`), the SpaceMouse and OpenVR devices open it too when a
-display is there.
+display is there; under SC and HMD the OpenVR device shows the window's frames in the headset too.
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ class DeviceChoice:
     gui: bool = False
     window_config: object = None
     window: object = field(default=None, init=False)
+    headset: object = field(default=None, init=False)  # the compositor's submitter (OpenVR, stereo)
     device: object = field(default=None, init=False)
     _hardware: object = field(default=None, init=False, repr=False)
     _release: object = field(default=None, init=False, repr=False)
@@ -119,7 +120,29 @@ class DeviceChoice:
 
         from sharedgrasp.teleop.openvr_device import OpenVrDevice
 
+        self._show_in_headset()
         return OpenVrDevice(self._hardware, n_targets, clock=WallClock(), shutdown=openvr.shutdown)
+
+    def _show_in_headset(self) -> None:
+        """Under SC and HMD (the stereo view), every frame the window renders also goes to the
+        headset through OpenVR's compositor (:mod:`sharedgrasp.teleop.openvr_compositor`); the
+        window then mirrors the headset. Without the window, or without glfw, PyOpenGL or an
+        OpenGL context, the headset shows nothing and the session goes on (logged)."""
+        from sharedgrasp.pipeline import CONDITION_DISPLAY
+
+        if CONDITION_DISPLAY[self.condition] != "stereo":
+            return
+        if self.window is None:
+            log.warning("the headset shows nothing: its frames are the view window's, which did not open")
+            return
+        from sharedgrasp.teleop.openvr_compositor import HeadsetView, open_headset_submitter
+
+        try:
+            self.headset = open_headset_submitter()
+        except DeviceError as exc:
+            log.warning("the headset shows nothing: %s", exc)
+            return
+        self.window.view = HeadsetView(self.window.view, self.headset)
 
     def _legend(self) -> list[str]:
         if self.name == "keyboard":
@@ -148,7 +171,10 @@ class DeviceChoice:
             log.warning("no view window: %s", exc)
 
     def close(self) -> None:
-        """Release the device (a SpaceMouse, OpenVR) and close the window."""
+        """Release the headset's textures, the device (a SpaceMouse, OpenVR) and the window."""
+        if self.headset is not None:
+            self.headset.close()
+            self.headset = None
         if self.device is not None:
             self.device.close()
             self.device = None

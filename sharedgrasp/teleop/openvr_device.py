@@ -13,8 +13,12 @@ y up, -z forward):
   head follows it (:mod:`sharedgrasp.teleop.head`, ``Session(head_follows_headset=True)``, which
   ``run --device openvr`` sets).
 
-Not done: the HMD condition's stereo view is not submitted to the headset (that needs an
-OpenGL texture per eye through ``IVRCompositor.submit``); the operator watches the view window.
+Under SC and HMD the view window's stereo frames also go to the headset through the runtime's
+compositor, as OpenGL textures (:mod:`sharedgrasp.teleop.openvr_compositor`; built by
+``run --device openvr``). Tested here with synthetic poses and a recording compositor only; with
+a headset, untested: the runtime's own pose conventions against ``teleop/head.py``'s, the
+compositor taking the textures (focus, timing, the ZED image stretched over each eye's field of
+view) and the view's frame rate in the headset.
 
 Without a runtime ``openvr.init`` raises ``openvr.error_code.InitError_Init_PathRegistryNotFound``
 with an empty message; :func:`open_openvr` says what is missing instead.
