@@ -3,7 +3,8 @@
 Each control tick: ``device sample -> teleoperation loop (Kalman filter, motion mapping eq. 2-3,
 shared controller eq. 11-13 / Fig. 7, null-space IK eq. 5-7, reach clamp, collision guard, branch
 switch) -> robot in pybullet -> scene monitor -> run record``, at a fixed control rate, until the
-task is done or the time limit passes. It owns no algorithm: the loop
+task is done or the time limit passes; with an operator's headset (OpenVR, SC and HMD) the robot's
+head follows it (:mod:`sharedgrasp.teleop.head`). It owns no algorithm: the loop
 (:mod:`sharedgrasp.teleop_loop`) knows nothing of the simulator, the scene monitor
 (:mod:`sharedgrasp.scene_monitor`) watches the objects, the record (:mod:`sharedgrasp.run_record`)
 keeps each tick and makes the summary.

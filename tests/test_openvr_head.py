@@ -168,3 +168,31 @@ def test_the_xtion_sees_an_object_only_while_the_head_looks_at_it():
         assert not xtion.sees(p_object)
     finally:
         session.close()
+
+
+def test_a_replayed_openvr_session_follows_the_recorded_headset(tmp_path):
+    from sharedgrasp.config import to_dict
+    from sharedgrasp.experiments.replay_command import replay_session
+    from sharedgrasp.sessions import record_from_run, write_session
+
+    session, _ = _session("hmd", _hmd_matrix(0.5, -0.4), duration_s=0.6)
+    try:
+        result = session.run()
+        path = write_session(
+            tmp_path / "session.mcap",
+            record_from_run(
+                result,
+                config=to_dict(session.config),
+                seed=session.seed,
+                control_dt_s=session.dt_s,
+                extra={"device": "openvr"},
+            ),
+        )
+    finally:
+        session.close()
+    _, _, replayed, _, _ = replay_session(path)
+    assert result.summary["head"]["ticks_commanded"] == 60
+    assert replayed.summary["head"] == result.summary["head"]  # the same head commands: count, clamps, ranges
+    # the same session under LCD: the head holds the scene's angle
+    _, _, under_lcd, _, _ = replay_session(path, condition="lcd")
+    assert "head" not in under_lcd.summary
