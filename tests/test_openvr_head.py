@@ -196,3 +196,33 @@ def test_a_replayed_openvr_session_follows_the_recorded_headset(tmp_path):
     # the same session under LCD: the head holds the scene's angle
     _, _, under_lcd, _, _ = replay_session(path, condition="lcd")
     assert "head" not in under_lcd.summary
+
+
+def test_a_look_at_a_moved_target_waits_until_the_head_faces_it():
+    """Under SC with a following head, the scene monitor looks again at a pushed target only
+    once the object is in the Xtion's image; the look is then taken at the head's pose."""
+    from types import SimpleNamespace
+
+    config = RunConfig(scenario="single", condition="sc", repetitions=1, max_duration_s=1.0)
+    session = Session(config, seed=0, head_follows_headset=True)
+    try:
+        monitor, controller = session.monitor, session.loop.controller
+        assert monitor.head_moves
+        (object_id,) = session.scene.objects
+        controller.selected = controller.targets[1]
+        pose = session.scene.object_pose(object_id)
+        pose[:3, 3] += [0.0, 0.04, 0.0]  # pushed 4 cm aside
+        session.scene.set_object_pose(object_id, pose)
+        session.scene.settle(0.3)
+        driving = SimpleNamespace(state=SimpleNamespace(value="initial"), phase=None)
+        scene_angle = session.robot.head_q().copy()
+        session.robot.reset_head(LIMITS.pan.upper_rad, LIMITS.tilt.upper_rad)  # the operator looks away
+        monitor.check_knocked_over(1.0, driving)
+        assert monitor.reperceptions == []  # not spent on a frame that cannot show it
+        assert not controller.targets[1].feasible  # but its old grasp is withdrawn at once
+        session.robot.reset_head(*scene_angle)  # ... and looks back at the table
+        monitor.check_knocked_over(1.1, driving)
+        (record,) = monitor.reperceptions
+        assert record["outcome"] == "grasp selected again", record
+    finally:
+        session.close()
