@@ -302,43 +302,6 @@ def test_guard_leaves_free_steps_alone_and_stops_short_of_a_table(arm):
     assert arm.fk(q)[1, 3] - y0 > 0.05
 
 
-def test_guard_keeps_the_hand_motion_the_obstacle_allows(arm):
-    """The hand pressed down and sideways onto a table it is already at the security distance
-    from: the guard removes the downward motion and keeps the hand's sideways motion nearly as
-    the IK asked (its objective is the hand's motion), closer than the nearest joint step (the
-    objective ``|dq - dq_ik|``) keeps it."""
-    from sharedgrasp.motion.guard import CollisionGuard, GuardOptions
-
-    q = arm.q_prefer.copy()
-    T = arm.fk(q)
-    probe = CollisionWorld(arm, [_table(top_z=0.0)], clearance_m=0.0)
-    probe.disable(*ROBOT_FIXED_LINKS)
-    # Raise the table until the nearest link is 6 mm above it (just over the security distance).
-    d0 = probe.proximity(q).distance_m
-    world = CollisionWorld(arm, [_table(top_z=d0 - 0.006)], clearance_m=0.0)
-    world.disable(*ROBOT_FIXED_LINKS)
-    assert world.proximity(q).distance_m == pytest.approx(0.006, abs=1e-4)
-    ik = NullSpaceIK(arm)
-    bound = ik.step_bound(0.01)
-    target = T.copy()
-    target[:3, 3] += [0.0, 0.004, -0.004]  # 4 mm sideways, 4 mm down, in one tick
-    dq_ik = ik.step(q, target, 0.01) - q
-
-    def hand_motion(dq):
-        return arm.fk(q + dq)[:3, 3] - T[:3, 3]
-
-    guard = CollisionGuard(world, GuardOptions(influence_m=0.03, security_m=0.005))
-    result = guard.filter(q, dq_ik, 0.01, bound)
-    assert result.changed and not result.failed
-    moved_ik, moved = hand_motion(dq_ik), hand_motion(result.dq)
-    assert moved[2] > moved_ik[2] + 0.001  # the push into the table is removed
-    assert moved[1] >= 0.9 * moved_ik[1]  # the sideways motion is kept
-    nearest_joints = GuardOptions(influence_m=0.03, security_m=0.005, rotation_length_m=0.0, joint_weight=1e6)
-    joint_space = CollisionGuard(world, nearest_joints)
-    moved_joint = hand_motion(joint_space.filter(q, dq_ik, 0.01, bound).dq)
-    assert abs(moved[1] - moved_ik[1]) < abs(moved_joint[1] - moved_ik[1])
-
-
 def test_a_hand_that_starts_touching_the_target_never_goes_deeper_into_it(arm):
     q_start = arm.q_prefer.copy()
     T_ee = arm.fk(q_start)

@@ -3,7 +3,7 @@
 The per-tick IK (eq. 5-7) says where the arm should go next; this guard changes that step only
 when a robot link is within ``influence_m`` of an obstacle, and then as little as possible:
 
-    minimise   1/2 |W J_ee (dq - dq_ik)|^2 + 1/2 eps |dq - dq_ik|^2
+    minimise   1/2 |dq - dq_ik|^2
     subject to n_k^T J_k dq <= xi dt (d_k - d_s) / (d_i - d_s)   for every pair k with d_k < d_i
                lower <= q + dq <= upper,  |dq| <= the IK's step bound
 
@@ -13,16 +13,7 @@ Tournassoud (ICRA 1987), as used in QP-based task control (Kanoun, Lamiraux & Wi
 2011; Kanehiro et al., IROS 2008). The distance to an obstacle can then shrink no faster than
 ``xi (d - d_s) / (d_i - d_s)`` and never below ``d_s``; motion along or away from the obstacle is
 untouched, so the arm slides along a table instead of halting (the halting that users of
-MoveIt Servo complain of).
-
-The objective is the end effector's motion, not the joints': ``J_ee`` is its Jacobian and ``W``
-weighs a rotation of 1 rad as a displacement of ``rotation_length_m`` (the fingertips' distance
-from the wrist). The step kept is the one whose hand motion is nearest the IK's; the joints the
-constraint leaves free are used to get there (an elbow that moves off a box wall while the hand
-goes on up), and ``eps`` keeps the rest of the step near the IK's. Measured: with the joint-space
-objective ``|dq - dq_ik|`` a hand lowered into the box under direct control stayed 13 s pressed
-against a wall, 25 cm under a command that had gone up and out of the box, and when it came
-free the arm turned round at once and knocked over the bottle standing beside the box. Far from everything the step is returned as it is, exactly. The QP is
+MoveIt Servo complain of). Far from everything the step is returned as it is, exactly. The QP is
 solved with DAQP (Arnström, Bemporad & Axehill, IEEE TAC 2022); if it has no solution the arm holds
 still for that tick and the guard says why.
 """
@@ -48,13 +39,6 @@ class GuardOptions:
     influence_m : d_i, distance below which a pair constrains the step [m].
     security_m : d_s, the distance no pair may come below [m].
     approach_speed_m_s : xi, the fastest a link may close in on an obstacle at d_i [m/s].
-    rotation_length_m : in the objective, 1 rad of hand rotation weighs as this displacement [m].
-    joint_weight : eps, the weight of the joint-space change in the objective [m^2/rad^2]
-        (it settles what the hand motion leaves free). The dampers are first order: with eps at
-        1e-3 or 1e-2 the hand pressed onto a table turned so far that a corner of the gripper's
-        box the nearest point did not see went 1.6-1.9 mm into the table
-        (``tests/test_motion.py``, the table test); 0.05 is the smallest tried that keeps the
-        security distance there.
     in_direct_control : guard direct teleoperation too (the paper's HMD and LCD conditions; on by
         default). Measured both ways: with it off, 14 of 30 experiment-2 HMD trials of the
         default study failed (the second bottle fell over the box's wall as the operator lowered
@@ -67,8 +51,6 @@ class GuardOptions:
     influence_m: float = 0.03
     security_m: float = 0.005
     approach_speed_m_s: float = 0.5
-    rotation_length_m: float = 0.1
-    joint_weight: float = 0.05
 
     def validate(self) -> None:
         if not 0.0 <= self.security_m < self.influence_m:
@@ -77,10 +59,6 @@ class GuardOptions:
             )
         if not self.approach_speed_m_s > 0:
             raise ConfigError(f"approach_speed_m_s must be positive, got {self.approach_speed_m_s}")
-        if not (np.isfinite(self.rotation_length_m) and self.rotation_length_m >= 0):
-            raise ConfigError(f"rotation_length_m must be >= 0, got {self.rotation_length_m}")
-        if not (np.isfinite(self.joint_weight) and self.joint_weight > 0):
-            raise ConfigError(f"joint_weight must be positive, got {self.joint_weight}")
 
 
 @dataclass(frozen=True)
@@ -123,7 +101,6 @@ class CollisionGuard:
         self._active = np.array([bool(a) for a in self._dist.activeCollisionPairs])
         self._manager = collision_manager(w.model, self._geom, self._near)
         self._kin = w.model.createData()
-        self._ee_frame = w.model.getFrameId(w.arm.ee_frame)
         self._world_geometry_version = id(w.geom_model)
 
     def filter(self, q: np.ndarray, dq: np.ndarray, dt: float, step_bound: np.ndarray) -> GuardResult:
@@ -144,15 +121,6 @@ class CollisionGuard:
         if np.all(A @ dq <= b + 1e-12):
             return GuardResult(dq, len(A), d_min, False, nearest=nearest)
         return dataclasses.replace(self._solve(q, dq, A, b, d_min, step_bound), nearest=nearest)
-
-    def _hessian(self) -> np.ndarray:
-        """``(W J_ee)^T (W J_ee) + eps I`` at the configuration of the last ``_dampers`` call."""
-        o = self.options
-        model, data = self.world.model, self._kin
-        pin.updateFramePlacements(model, data)
-        J = pin.getFrameJacobian(model, data, self._ee_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        WJ = J * np.repeat([1.0, o.rotation_length_m], 3)[:, None]
-        return WJ.T @ WJ + o.joint_weight * np.eye(J.shape[1])
 
     def _dampers(self, q: np.ndarray, dt: float):
         """Rows ``A dq <= b`` of every pair within the influence distance at ``q``."""
@@ -191,8 +159,8 @@ class CollisionGuard:
         lo = np.maximum(self.world.arm.limits.lower - q, -step_bound)
         hi = np.minimum(self.world.arm.limits.upper - q, step_bound)
         n = len(q)
-        H = self._hessian()
-        f = -H @ dq
+        H = np.eye(n)
+        f = -dq
         bupper = np.concatenate([hi, b])
         blower = np.concatenate([lo, np.full(len(b), -1e30)])
         x, _, exitflag, _ = daqp.solve(
