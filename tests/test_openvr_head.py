@@ -20,6 +20,8 @@ from sharedgrasp.teleop.window import ScaledZed
 
 openvr = pytest.importorskip("openvr", reason="needs pyopenvr: pip install 'sharedgrasp[openvr]'")
 
+from test_input_devices import _FakeVr  # noqa: E402
+
 from sharedgrasp.teleop.openvr_device import OpenVrDevice  # noqa: E402
 
 LIMITS = HeadLimits.from_urdf()
@@ -34,29 +36,6 @@ def _hmd_matrix(yaw_rad: float, pitch_rad: float, p_m=(0.0, 1.6, 0.0)) -> np.nda
     return T
 
 
-class _FakeVr:
-    """IVRSystem answering with a still right-hand controller and a scripted headset pose."""
-
-    def __init__(self, T_tracker_hand: np.ndarray, T_tracker_hmd: np.ndarray, controller_index: int = 3):
-        self.index = controller_index
-        self.T_hand, self.T_hmd = T_tracker_hand, T_tracker_hmd
-        self.state = openvr.VRControllerState_t()
-
-    def getDeviceToAbsoluteTrackingPose(self, origin, predicted_s, poses):
-        for index, T in ((self.index, self.T_hand), (openvr.k_unTrackedDeviceIndex_Hmd, self.T_hmd)):
-            for r in range(3):
-                for c in range(4):
-                    poses[index].mDeviceToAbsoluteTracking.m[r][c] = T[r, c]
-            poses[index].bPoseIsValid = True
-        return poses
-
-    def getTrackedDeviceIndexForControllerRole(self, role):
-        return self.index
-
-    def getControllerState(self, index):
-        return True, self.state
-
-
 def _session(condition: str, T_tracker_hmd: np.ndarray, duration_s: float) -> tuple[Session, _FakeVr]:
     """A headset-driven session whose hand stays where the mapping is anchored (the arm holds)."""
     made = {}
@@ -66,7 +45,9 @@ def _session(condition: str, T_tracker_hmd: np.ndarray, duration_s: float) -> tu
         T_hand = np.eye(4)
         T_hand[:3, :3] = Rotation.from_quat(q_hand).as_matrix()
         T_hand[:3, 3] = p_hand
-        made["vr"] = _FakeVr(T_hand, T_tracker_hmd)
+        made["vr"] = vr = _FakeVr(openvr)  # a still right-hand controller, the scripted headset
+        vr.set_pose(vr.index, T_hand)
+        vr.set_pose(openvr.k_unTrackedDeviceIndex_Hmd, T_tracker_hmd)
         return OpenVrDevice(made["vr"], n_targets=max(1, len(session.loop.controller.targets)))
 
     config = RunConfig(scenario="single", condition=condition, max_duration_s=duration_s)
