@@ -324,10 +324,10 @@ def slerp_rotation_nearest(R_a: np.ndarray, R_b: np.ndarray, s: float, R_near: n
     the bit.
     """
     s = float(np.clip(s, 0.0, 1.0))
-    R_short = slerp_rotation(R_a, R_b, s)
     if s == 0.0 or s == 1.0:
-        return R_short
+        return slerp_rotation(R_a, R_b, s)
     omega = pin.log3(R_a.T @ R_b)
+    R_short = R_a @ pin.exp3(s * omega)  # slerp_rotation's arithmetic, the log computed once
     theta = float(np.linalg.norm(omega))
     if theta < 1e-9:  # the same rotation: no way round
         return R_short

@@ -118,23 +118,22 @@ def reachable(
     lo, hi = chain.lower, chain.upper
     starts = rng.uniform(lo, hi, (len(T) * samples, len(lo)))
     r = chain.ik(np.repeat(T, samples, axis=0), starts, restarts=0, max_iters=200)
-    ok = r.success.copy()
-    if collision_free is not None:
-        check = _per_pose(collision_free, len(T))
-        q = r.q
-        for k in np.flatnonzero(ok):
-            ok[k] = bool(check[k // samples](q[k]))
-    return ok.reshape(len(T), samples).any(axis=1)
+    ok = r.success.reshape(len(T), samples).copy()
+    return _collision_free(ok, r.q.reshape(len(T), samples, -1), collision_free).any(axis=1)
 
 
-def _per_pose(collision_free, n: int) -> list:
-    """One check per pose: ``collision_free`` itself, or its entries when it is a sequence."""
-    if callable(collision_free):
-        return [collision_free] * n
-    checks = list(collision_free)
-    if len(checks) != n:
-        raise InputError(f"collision_free: one check per pose expected ({n}), got {len(checks)}")
-    return checks
+def _collision_free(ok: np.ndarray, q: np.ndarray, collision_free) -> np.ndarray:
+    """``ok`` (N, S), the solutions ``q`` (N, S, 7) of N poses that count, with those that
+    ``collision_free`` rejects taken out: one check ``(q) -> bool`` for every pose, or a sequence
+    of them, one per pose (None: every solution counts)."""
+    if collision_free is None:
+        return ok
+    checks = [collision_free] * len(ok) if callable(collision_free) else list(collision_free)
+    if len(checks) != len(ok):
+        raise InputError(f"collision_free: one check per pose expected ({len(ok)}), got {len(checks)}")
+    for i, j in zip(*np.nonzero(ok), strict=True):
+        ok[i, j] = bool(checks[i](q[i, j]))
+    return ok
 
 
 def attainable(
@@ -174,11 +173,7 @@ def attainable(
     ok = r.success.reshape(len(T), samples + 1) & np.all(
         (q >= lo[:, None, :] - slack) & (q <= hi[:, None, :] + slack), axis=2
     )
-    if collision_free is not None:
-        check = _per_pose(collision_free, len(T))
-        for i, j in zip(*np.nonzero(ok), strict=True):
-            ok[i, j] = bool(check[i](q[i, j]))
-    return ok.any(axis=1)
+    return _collision_free(ok, q, collision_free).any(axis=1)
 
 
 def tracking_error(
@@ -220,20 +215,17 @@ def tracking_error(
     cos = np.clip((np.trace(R_rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     e_r = np.degrees(np.arccos(cos))
     within = (e_p <= FOLLOW_TOLERANCE_M) & (e_r <= FOLLOW_TOLERANCE_DEG)
-    # Reachability of the commands off the tolerance, decided on a stride and held in between.
-    can = np.ones(len(states), dtype=bool)
-    off = np.flatnonzero(~within)
     stride = max(1, round(REACH_STRIDE_S / dt_s))
-    probe = off[(off // stride) != np.concatenate([[-1], off[:-1] // stride])]  # first per window
 
     def checks(ticks: np.ndarray):  # the collision check(s) for the commands of ``ticks``
         if collision_free_at is None:
             return collision_free
         return [collision_free_at(int(k)) for k in ticks]
 
-    verdict = reachable(chain, T_cmd[probe], seed=seed, collision_free=checks(probe))
-    window = {int(k // stride): bool(v) for k, v in zip(probe, verdict, strict=True)}
-    can[off] = [window[int(k // stride)] for k in off]
+    # Reachability of the commands off the tolerance, decided on a stride and held in between.
+    can = _on_stride(
+        ~within, stride, lambda probe: reachable(chain, T_cmd[probe], seed=seed, collision_free=checks(probe))
+    )
     # For how many ticks each tick has been off the tolerance (0 when within).
     off_ticks = np.zeros(len(states), dtype=int)
     for k in range(len(states)):
@@ -275,25 +267,30 @@ def tracking_error(
     return out
 
 
+def _on_stride(asked: np.ndarray, stride: int, decide) -> np.ndarray:
+    """Per tick, True where not ``asked``; for the asked ticks, ``decide(probe)`` (bool per probe)
+    at the first asked tick of each window of ``stride`` ticks, held for the window's others."""
+    out = np.ones(len(asked), dtype=bool)
+    idx = np.flatnonzero(asked)
+    if not len(idx):
+        return out
+    probe = idx[(idx // stride) != np.concatenate([[-1], idx[:-1] // stride])]  # first per window
+    window = {int(k // stride): bool(v) for k, v in zip(probe, decide(probe), strict=True)}
+    out[idx] = [window[int(k // stride)] for k in idx]
+    return out
+
+
 def _attainable_ticks(chain, T_cmd, q, velocity_limit, late, delay, stride, seed, checks) -> np.ndarray:
     """Per tick, whether its command is attainable (see ``tracking_error``); decided for the
     ``late`` ticks (off the tolerance for longer than ``delay`` ticks) on the stride of the
-    reachability and held in between, every other tick counting as attainable. ``checks(ticks)``
-    gives the collision check(s) for those ticks' commands."""
+    reachability, every other tick counting as attainable. ``checks(ticks)`` gives the collision
+    check(s) for those ticks' commands."""
     max_change_rad = np.asarray(velocity_limit, dtype=float)[: q.shape[1]] * FOLLOW_DELAY_S
-    out = np.ones(len(T_cmd), dtype=bool)
-    idx = np.flatnonzero(late)
-    if not len(idx):
-        return out
-    probe = idx[(idx // stride) != np.concatenate([[-1], idx[:-1] // stride])]
-    verdict = attainable(
-        chain,
-        T_cmd[probe],
-        q[np.maximum(probe - delay, 0)],
-        max_change_rad,
-        seed=seed,
-        collision_free=checks(probe),
-    )
-    window = {int(k // stride): bool(v) for k, v in zip(probe, verdict, strict=True)}
-    out[idx] = [window[int(k // stride)] for k in idx]
-    return out
+
+    def decide(probe: np.ndarray) -> np.ndarray:
+        q_from = q[np.maximum(probe - delay, 0)]
+        return attainable(
+            chain, T_cmd[probe], q_from, max_change_rad, seed=seed, collision_free=checks(probe)
+        )
+
+    return _on_stride(late, stride, decide)

@@ -141,11 +141,14 @@ def test_attainable_means_a_solution_within_the_joint_travel_from_where_the_arm_
     assert attainable(chain, T, q_a[None], small)[0]
     assert attainable(chain, T, q_far[None], large)[0]
     assert not attainable(chain, T, q_far[None], small)[0]
-    # Deterministic for a seed; only solutions the check accepts count.
-    assert (
-        attainable(chain, T, q_far[None], large, seed=3)[0]
-        == attainable(chain, T, q_far[None], large, seed=3)[0]
-    )
+    # Deterministic for a seed, on a batch whose verdicts differ (elbow 0.05-0.8 rad away, travel
+    # 0.3 rad); only solutions the check accepts count.
+    q_batch = np.repeat(q_a[None], 16, axis=0)
+    q_batch[:, 3] -= np.linspace(0.05, 0.8, 16)
+    T_batch = np.repeat(T, 16, axis=0)
+    first = attainable(chain, T_batch, q_batch, np.full(7, 0.3), seed=3)
+    assert first.any() and not first.all()
+    np.testing.assert_array_equal(first, attainable(chain, T_batch, q_batch, np.full(7, 0.3), seed=3))
     assert not attainable(chain, T, q_a[None], large, collision_free=lambda q: False)[0]
 
 

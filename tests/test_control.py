@@ -1,5 +1,6 @@
 """Shared control: authority (eq. 11), blending (eq. 12-13) and the four-state machine (Fig. 7)."""
 
+import itertools
 import math
 
 import numpy as np
@@ -85,13 +86,13 @@ def test_blend_stays_continuous_while_the_hand_turns_through_the_opposite_of_the
     steps = np.arange(-60, 61) * 0.01
     hands = [make_pose(Rotation.from_rotvec([0.0, 0.0, np.pi + a]).as_matrix(), np.zeros(3)) for a in steps]
     fresh = [blend_sigmoid_slerp(T_h, T_g, 0.5) for T_h in hands]
-    jumps_fresh = [rotation_angle(a[:3, :3], b[:3, :3]) for a, b in zip(fresh, fresh[1:], strict=False)]
+    jumps_fresh = [rotation_angle(a[:3, :3], b[:3, :3]) for a, b in itertools.pairwise(fresh)]
     assert max(jumps_fresh) > 3.0
     previous, kept = None, []
     for T_h in hands:
         previous = blend_sigmoid_slerp(T_h, T_g, 0.5, previous)
         kept.append(previous)
-    jumps_kept = [rotation_angle(a[:3, :3], b[:3, :3]) for a, b in zip(kept, kept[1:], strict=False)]
+    jumps_kept = [rotation_angle(a[:3, :3], b[:3, :3]) for a, b in itertools.pairwise(kept)]
     assert max(jumps_kept) <= 0.01 + 1e-9
     # Before the flip the command is the plain blend, bit for bit; after it, the far side's.
     np.testing.assert_array_equal(kept[0], fresh[0])
