@@ -79,6 +79,10 @@ class TeleopLoop:
         Plans the robot's own joint motions (the takeover, the branch switch); under SC.
     box_placer : BoxPlacer, optional
         Placing assistance: where in the box to let go of the held object.
+    box_inner_m : (lower (3,), upper (3,)) arrays, optional
+        The box's inner corners [m] (x, y between the walls; z of the floor and of the walls'
+        top). With a ``motion`` planner, an object let go over the box stays in the collision
+        world, standing on the floor or on what it is let go above (see :meth:`_put_down`).
     guard : CollisionGuard, optional
         Keeps every IK step out of collision with what the robot knows of the scene.
     branch : BranchSwitch, optional
@@ -101,6 +105,7 @@ class TeleopLoop:
         box_placer: BoxPlacer | None = None,
         guard: CollisionGuard | None = None,
         branch: BranchSwitch | None = None,
+        box_inner_m: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.arm = arm
         self.dt_s = dt_s
@@ -113,6 +118,10 @@ class TeleopLoop:
         self.guard = guard
         self.branch = branch
         self._box_placer = box_placer
+        self._box_inner_m = (
+            None if box_inner_m is None else tuple(np.asarray(b, dtype=float) for b in box_inner_m)
+        )
+        self._T_ee_carried: np.ndarray | None = None  # the carried object's pose in the end-effector frame
         self.controller = SharedController(
             policy, targets, controller_config, motion=motion,
             placer=self._release_pose if box_placer is not None else None,
@@ -136,7 +145,6 @@ class TeleopLoop:
         Without a hand pose yet (the filter has seen no valid sample) the command holds the arm
         where it is; tracking lost, the filter holds its last pose and so does the command.
         """
-        carried = self.controller.selected if self.controller.state.value == "post_grasping" else None
         estimate = self.filter.update(sample)
         T_hand = self.hand_mapper.update(estimate)
         if T_hand is None:  # no pose yet: hold the arm where it is
@@ -161,8 +169,7 @@ class TeleopLoop:
             self.mapper.anchor(
                 out.T_base_ee_cmd, estimate.p_tracker_controller, estimate.q_tracker_controller
             )
-        if carried is not None and self.motion is not None and out.state.value == "initial":
-            self.motion.world.remove_obstacle(carried.obstacle)  # let go over the box: gone from the table
+        self._carry(out)
         self.ik.set_preferred_posture(self._posture(out))
         self.q_cmd_rad = self._joint_command(t_s, out)
         return TeleopCommand(self.q_cmd_rad, out.gripper_close, out, T_hand, estimate)
@@ -213,7 +220,10 @@ class TeleopLoop:
         during assistance, then 3 cm, its grasp lost and the bottle knocked over)."""
         if self.guard is None:
             return q_next
-        self.guard.ignore(self.guard_excepted(state))
+        excepted = self.guard_excepted(state)
+        if excepted and self.guard.world.carried == excepted:
+            excepted = ""  # carried: its pairs are its own, against everything but the hand
+        self.guard.ignore(excepted)
         q_cmd = self.q_cmd_rad
         result = self.guard.filter(q_cmd, q_next - q_cmd, self.dt_s, self.ik.step_bound(self.dt_s))
         stats = self.guard_stats
@@ -259,6 +269,58 @@ class TeleopLoop:
             self.branch.reset()
 
     # -- the object in the hand ---------------------------------------------------------------
+    def _carry(self, out: ControlOutput) -> None:
+        """Keep the collision world's held object with the hand: from the lift's end (the
+        operator takes over, ``post_grasping``) the selected object moves with the last arm joint,
+        and the guard keeps it off the table, the box and the other objects as it keeps the links;
+        let go, it is put down (:meth:`_put_down`)."""
+        if self.motion is None:
+            return
+        world = self.motion.world
+        if world.carried is not None and out.state.value != "post_grasping":
+            self._put_down()
+        elif world.carried is None and out.state.value == "post_grasping":
+            held = self._held_in_hand()
+            if held is not None:
+                obstacle, T_ee_object = held
+                world.carry(
+                    dataclasses.replace(obstacle, T_base_obstacle=self.arm.fk(self.q_cmd_rad) @ T_ee_object),
+                    self.q_cmd_rad,
+                )
+                self._T_ee_carried = T_ee_object
+
+    def _put_down(self) -> None:
+        """The carried object let go: over the box's inside it stays in the world, upright where
+        it was let go, its bottom on the highest of the box floor and the tops of the objects
+        already under it (the operator lowers it onto them before letting go); elsewhere (it fell
+        beside the box) it is removed, since the robot does not know where it landed."""
+        world = self.motion.world
+        name = world.carried
+        T = world.carried_pose(self.q_cmd_rad)
+        geometry = world.obstacles[name].geometry
+        self._T_ee_carried = None
+        rest = None
+        if self._box_inner_m is not None and isinstance(geometry, coal.Cylinder):
+            lo, hi = self._box_inner_m
+            r, h = float(geometry.radius), 2.0 * float(geometry.halfLength)
+            xy = T[:2, 3]
+            if np.all(xy >= lo[:2]) and np.all(xy <= hi[:2]):
+                a_z = abs(float(T[2, 2]))
+                bottom_z = T[2, 3] - 0.5 * h * a_z - r * math.sqrt(max(0.0, 1.0 - a_z * a_z))
+                support_z = float(lo[2])
+                for o in world.obstacles.values():
+                    g = o.geometry
+                    if o.name == name or not isinstance(g, coal.Cylinder):
+                        continue
+                    top_z = float(o.T_base_obstacle[2, 3]) + float(g.halfLength)
+                    beside = np.linalg.norm(o.T_base_obstacle[:2, 3] - xy) >= r + float(g.radius)
+                    if not beside and top_z <= bottom_z + 0.02:
+                        support_z = max(support_z, top_z)
+                T_bottom = np.eye(4)
+                T_bottom[:2, 3], T_bottom[2, 3] = xy, support_z
+                rest = Obstacle.cylinder(name, r, h, T_bottom)
+        world.put_down(rest)
+
     def _held_in_hand(self) -> tuple[Obstacle, np.ndarray] | None:
         """The selected object's obstacle and its pose in the end-effector frame, held as it was
         grasped (``T_ee_object``), or None without an active grasp or an obstacle."""
@@ -268,6 +330,8 @@ class TeleopLoop:
         obstacle = self.motion.world.obstacles.get(selected.obstacle)
         if obstacle is None:
             return None
+        if self.motion.world.carried == selected.obstacle and self._T_ee_carried is not None:
+            return obstacle, self._T_ee_carried
         return obstacle, np.linalg.inv(T_grasp) @ obstacle.T_base_obstacle
 
     def _release_pose(self, T_base_ee: np.ndarray) -> np.ndarray | None:
@@ -285,7 +349,7 @@ class TeleopLoop:
         """The object in the gripper, as an obstacle where it is now (carried at the grasp it
         was taken with), or None."""
         held = self._held_in_hand() if out.state.value == "post_grasping" else None
-        if held is None:
+        if held is None or self.motion.world.carried == held[0].name:  # the world carries it
             return None
         obstacle, T_ee_object = held
         return dataclasses.replace(obstacle, T_base_obstacle=self.arm.fk(self.q_cmd_rad) @ T_ee_object)

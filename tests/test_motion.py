@@ -348,3 +348,46 @@ def test_a_hand_that_starts_touching_the_target_never_goes_deeper_into_it(arm):
     assert all(depth(q) >= 0.0 for q in far)
     with pytest.raises(InputError, match="no obstacle"):
         world.distance_to("nothing")
+
+
+def test_a_carried_object_stays_in_the_hand_through_detach_all_and_is_put_down_where_told(arm):
+    q = arm.q_prefer.copy()
+    T_ee = arm.fk(q)
+    T = np.eye(4)
+    T[:3, 3] = T_ee[:3, 3] - [0, 0, 0.1]
+    bottle = Obstacle.cylinder("held", 0.03, 0.2, T)
+    other = Obstacle.cylinder("other", 0.03, 0.2, pose_at([1.5, 0.0, 0.0]))
+    world = CollisionWorld(arm, [other, _table(top_z=float(T_ee[2, 3]) - 0.13)], clearance_m=0.0)
+    world.carry(bottle, q)
+    assert world.carried == "held"
+    # It moves with the last arm joint: its pose is the hand's motion applied to where it was.
+    q2 = q + np.array([0.2, -0.1, 0.1, 0.2, -0.1, 0.1, 0.2])
+    expected = arm.fk(q2) @ np.linalg.inv(T_ee) @ bottle.T_base_obstacle
+    np.testing.assert_allclose(world.carried_pose(q2), expected, atol=1e-9)
+    world.detach_all()  # a planner's temporary attachments go; the carried object stays
+    assert world.carried == "held"
+    T_low = T_ee.copy()
+    T_low[2, 3] -= 0.06
+    lowered = NullSpaceIK(arm).solve(T_low, q).q
+    assert world.in_collision(lowered, with_clearance=False) and world.proximity(lowered).link == "held"
+    with pytest.raises(InputError, match="already carries 'held'"):
+        world.carry(other, q)
+    # Put down in a new place: an obstacle there, no longer moving with the hand.
+    placed = Obstacle.cylinder("held", 0.03, 0.2, pose_at([1.0, 0.5, 0.0]))
+    world.put_down(placed)
+    assert world.carried is None and world.obstacles["held"] is placed
+    assert not world.in_collision(lowered, with_clearance=False)
+    with pytest.raises(InputError, match="carries nothing"):
+        world.put_down(None)
+    with pytest.raises(InputError, match="carries nothing"):
+        world.carried_pose(q)
+    # Put down where the robot does not know: removed.
+    world.carry(world.obstacles["held"], q)
+    world.put_down(None)
+    assert "held" not in world.obstacles and world.carried is None
+
+
+def pose_at(p):
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T

@@ -40,9 +40,13 @@ class HoldingPlant:
         q_hand0: np.ndarray,
         ledge_z_m: float = -np.inf,
         box_xy_m: tuple[np.ndarray, np.ndarray] | None = None,
+        ledge_min_x_m: float = -np.inf,
+        free_spot_xy_m: np.ndarray | None = None,
     ):
         self.mapper = mapper
-        self.ledge_z_m = ledge_z_m  # the held object cannot go below this (it rests on a rim)
+        self.ledge_z_m = ledge_z_m  # the held object cannot go below this (it rests on a rim) ...
+        self.ledge_min_x_m = ledge_min_x_m  # ... where its x is at least this
+        self.free_spot_xy_m = free_spot_xy_m  # the view's free space on the box floor, if any
         self.box_xy_m = box_xy_m  # (lo, hi) of the box's inside in x-y; None: everywhere
         self.T = mapper.map(P_HAND0, q_hand0)
         self.held = False
@@ -60,7 +64,9 @@ class HoldingPlant:
         to_centre = None
         if self.box_xy_m is not None and not self.over_box():
             to_centre = (self.box_xy_m[0] + self.box_xy_m[1]) / 2 - self.p_object[:2]
-        return PlaceView(float(self.p_object[2] - FLOOR_Z_M), float(np.linalg.norm(self.v_object)), to_centre)
+        to_free = None if self.free_spot_xy_m is None else self.free_spot_xy_m - self.p_object[:2]
+        gap_m = float(self.p_object[2] - FLOOR_Z_M)
+        return PlaceView(gap_m, float(np.linalg.norm(self.v_object)), to_centre, to_free)
 
     def over_box(self) -> bool:
         lo, hi = self.box_xy_m if self.box_xy_m is not None else (-np.inf, np.inf)
@@ -81,7 +87,8 @@ class HoldingPlant:
             self.released_over_box = self.over_box()
         if self.held:
             self.p_object = self.T[:3, 3] - [0.0, 0.0, GRASP_ABOVE_BOTTOM_M]
-            self.p_object[2] = max(self.p_object[2], self.ledge_z_m)  # it slips in the fingers
+            if self.p_object[0] >= self.ledge_min_x_m:
+                self.p_object[2] = max(self.p_object[2], self.ledge_z_m)  # it slips in the fingers
         elif self.release is not None:
             self.p_object[2] = FLOOR_Z_M
             self.z_after_release.append(float(self.T[2, 3]))
@@ -89,11 +96,13 @@ class HoldingPlant:
         self.v_object = (self._history[-1] - self._history[0]) * RATE_HZ / (len(self._history) - 1)
 
 
-def run(seed, *, display="stereo", params=None, place=True, t_end=30.0, ledge_z_m=-np.inf, box_xy_m=None):
+def run(
+    seed, *, display="stereo", params=None, place=True, t_end=30.0, ledge_z_m=-np.inf, box_xy_m=None, **plant
+):
     mapper = MotionMapper.from_config(MappingConfig())
     mapper.anchor(T_HOME, P_HAND0)
     _, q0 = mapper.inverse(T_HOME)
-    plant = HoldingPlant(mapper, q0, ledge_z_m, box_xy_m)
+    plant = HoldingPlant(mapper, q0, ledge_z_m, box_xy_m, **plant)
     goals = [
         Goal(T_HOME, gripper="close", dwell_s=0.5, label="hold"),
         Goal(T_DROP, gripper="open", dwell_s=0.5, label="over box"),
@@ -184,6 +193,24 @@ def test_an_object_resting_on_something_is_let_go_once_it_is_seen_not_to_descend
     assert plant.release is not None and op.done
 
 
+def test_an_object_held_up_with_a_gap_under_it_is_moved_to_the_free_space_and_let_go_low():
+    """Caught on a rim 8 cm above the floor where x >= 0.47 m (the release goal is at x = 0.5
+    m), with the view's free space at x = 0.40 m: the operator does not let go on the rim; it
+    lifts, moves over the free space and lowers the object to the floor there."""
+    ledge = {"ledge_z_m": FLOOR_Z_M + 0.08, "ledge_min_x_m": 0.47, "free_spot_xy_m": np.array([0.40, 0.30])}
+    op, plant = run(2, t_end=60.0, **ledge)
+    kinds = [e.kind for e in op.events]
+    assert "re-aim" in kinds and kinds.index("re-aim") < kinds.index("placed")
+    assert plant.release is not None and op.done
+    _, gap_m, _ = plant.release
+    assert gap_m < 0.02  # let go low, on the floor's side of the rim
+    assert plant.p_object[0] < 0.47
+    # A negative control: without re-aiming it is let go on the rim, 8 cm up.
+    op0, plant0 = run(2, t_end=60.0, params=OperatorParams(max_place_reaims=0), **ledge)
+    assert "re-aim" not in [e.kind for e in op0.events]
+    assert plant0.release[1] == pytest.approx(0.08, abs=0.01)
+
+
 # The box's inside 10 cm beside the release goal: held there, the object hangs over a wall.
 BOX_BESIDE_XY_M = (np.array([0.42, 0.40]), np.array([0.58, 0.56]))
 
@@ -239,6 +266,7 @@ def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_objec
         p_ee = scene.object_centroid(a)
         view = place_view_in_scene(scene, p_ee)
         assert view.gap_m == pytest.approx(0.03, abs=1e-6) and view.speed_m_s == 0.0
+        assert view.to_free_spot_m is None  # over free floor: nothing to catch on
         # Another bottle lying under it: the surface is that bottle's top.
         R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # axis along +x
         T_b = np.eye(4)
@@ -260,6 +288,13 @@ def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_objec
         view = place_view_in_scene(scene, scene.object_centroid(a))
         assert not view.over_box
         assert view.to_box_centre_m == pytest.approx(centre[:2] - scene.object_centroid(a)[:2], abs=0.01)
+        # Over the wall it can catch on the rim: the view shows the box's largest free space,
+        # beside the bottle lying across the middle, clear of its footprint (a disc around its
+        # bounding box's centre) and of the walls.
+        spot = scene.object_centroid(a)[:2] + view.to_free_spot_m
+        r_a = scene.objects[a].spec.profile.radius_m
+        assert np.linalg.norm(spot - centre[:2]) >= height / 2 + r_a - 0.02
+        assert np.all(spot - r_a >= box.inner_min_m[:2]) and np.all(spot + r_a <= box.inner_max_m[:2])
 
 
 def test_an_object_rests_in_the_box_lying_on_top_of_others_not_far_above_or_beside_it():

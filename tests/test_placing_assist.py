@@ -125,3 +125,29 @@ def test_a_release_away_from_the_box_lets_go_where_it_is():
     assert not any(o.phase in (GraspPhase.LOWERING, GraspPhase.RELEASING) for o in outs)
     assert ctl.completed == ["bottle"]
     assert DT == 0.01
+
+
+def test_the_roomiest_spot_is_the_middle_of_an_empty_box_and_else_of_its_largest_free_space():
+    from sharedgrasp.control.placing import PlacedObject
+
+    placer = BoxPlacer(LO, HI)
+    spot, gap = placer.roomiest_spot(R_OBJ)
+    np.testing.assert_allclose(spot, (LO[:2] + HI[:2]) / 2, atol=placer.grid_m / 2 + 1e-9)
+    assert gap == pytest.approx(0.15 - R_OBJ, abs=1e-9)  # 30 cm inside: 15 cm to every wall
+    # One object near the corner (LO x, LO y): the largest free space is towards the far corner,
+    # on the diagonal, where the gaps to the two far walls and to the object are equal.
+    corner = PlacedObject(np.array([0.50, -0.50]), R_OBJ, LO[2] + H_OBJ)
+    spot, gap = placer.roomiest_spot(R_OBJ, [corner])
+    d = spot - corner.xy_m
+    assert d[0] == pytest.approx(d[1], abs=placer.grid_m + 1e-9)
+    wall_gap = np.min(np.minimum(HI[:2] - spot, spot - LO[:2])) - R_OBJ
+    object_gap = np.linalg.norm(d) - 2 * R_OBJ
+    assert gap == pytest.approx(min(wall_gap, object_gap))
+    # The grid's best is within a grid step of the continuous optimum along the diagonal.
+    s = np.linspace(0, 0.3, 30001)
+    pts = corner.xy_m + np.outer(s, [1, 1]) / np.sqrt(2)
+    g = np.minimum(np.min(HI[:2] - pts, axis=1) - R_OBJ, s - 2 * R_OBJ)
+    assert gap == pytest.approx(g.max(), abs=placer.grid_m)
+    # Nothing fits in a box narrower than the object: the best gap is negative.
+    narrow = BoxPlacer(LO, [LO[0] + 0.05, HI[1], HI[2]])
+    assert narrow.roomiest_spot(R_OBJ)[1] < 0

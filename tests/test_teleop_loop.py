@@ -175,3 +175,46 @@ def test_the_loop_needs_no_simulator():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_an_object_let_go_over_the_box_stays_in_the_collision_world_on_what_it_was_let_go_above(arm):
+    """What the robot knows of the box's contents: an object let go over the box's inside is an
+    obstacle there, upright, on the floor or on the top of an object under it; let go outside
+    the box it is removed (where it landed is unknown)."""
+    from types import SimpleNamespace
+
+    from sharedgrasp.motion.planner import JointPlanner
+    from sharedgrasp.motion.world import CollisionWorld, Obstacle
+
+    lo, hi = np.array([0.42, -0.58, 0.508]), np.array([0.68, -0.32, 0.62])
+    world = CollisionWorld(arm, [])
+    mapper = MotionMapper.from_config(MappingConfig())
+    mapper.anchor(arm.fk(Q_PREFER_RAD), P_HAND_START_M)
+    loop = TeleopLoop(
+        arm, Q_PREFER_RAD, DT_S,
+        pose_filter=KalmanPoseFilter(), mapper=mapper, ik=NullSpaceIK(arm),
+        policy=DirectPolicy(), targets=[GraspTarget(1, "bottle", None, "direct control")],
+        controller_config=ControllerConfig(), motion=JointPlanner(world), box_inner_m=(lo, hi),
+    )  # fmt: skip
+    let_go = SimpleNamespace(state=SimpleNamespace(value="initial"))
+
+    def carry_at(name, xy, bottom_z):
+        """The hand carries a bottle (r 3.25 cm, h 21.5 cm) whose bottom centre is at (xy, bottom_z)."""
+        T = np.eye(4)
+        T[:3, 3] = [*xy, bottom_z]
+        world.carry(Obstacle.cylinder(name, 0.0325, 0.215, T), Q_PREFER_RAD)
+
+    carry_at("first", (0.55, -0.45), 0.60)  # 9 cm above the floor
+    loop._carry(let_go)
+    first = world.obstacles["first"]
+    assert world.carried is None
+    np.testing.assert_allclose(first.T_base_obstacle[:3, 3], [0.55, -0.45, lo[2] + 0.215 / 2], atol=1e-9)
+    carry_at("second", (0.56, -0.44), lo[2] + 0.215 + 0.004)  # let go 4 mm above the first's top
+    loop._carry(let_go)
+    assert world.obstacles["second"].T_base_obstacle[2, 3] == pytest.approx(lo[2] + 0.215 + 0.215 / 2)
+    carry_at("third", (0.61, -0.36), 0.60)  # beside the others: on the floor
+    loop._carry(let_go)
+    assert world.obstacles["third"].T_base_obstacle[2, 3] == pytest.approx(lo[2] + 0.215 / 2)
+    carry_at("outside", (0.80, 0.0), 0.60)
+    loop._carry(let_go)
+    assert "outside" not in world.obstacles and world.carried is None

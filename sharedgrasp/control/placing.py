@@ -97,6 +97,28 @@ class BoxPlacer:
         overlaps = gap[0] < 0.0
         return spots[0], float(max(p.top_z_m for p, o in zip(self.placed, overlaps, strict=True) if o))
 
+    def footprint_gap(self, xy_m: np.ndarray, radius_m: float, occupied: list[PlacedObject]) -> np.ndarray:
+        """The gap [m] from footprints of ``radius_m`` at ``xy_m`` (..., 2) to the nearest wall or
+        ``occupied`` footprint, shape (...); negative where it crosses one."""
+        xy = np.asarray(xy_m, dtype=float)
+        gap = np.minimum(xy - self.lo[:2], self.hi[:2] - xy).min(axis=-1) - float(radius_m)
+        for o in occupied:
+            gap = np.minimum(gap, np.linalg.norm(xy - o.xy_m, axis=-1) - o.radius_m - float(radius_m))
+        return gap
+
+    def roomiest_spot(
+        self, radius_m: float, occupied: list[PlacedObject] | None = None
+    ) -> tuple[np.ndarray, float]:
+        """The floor spot whose footprint of ``radius_m`` keeps the largest gap to the walls and to
+        the ``occupied`` footprints (default: the placed objects), and that gap [m]: the middle of
+        an empty box, else the middle of its largest free space. Negative gap: nothing fits."""
+        occupied = self.placed if occupied is None else occupied
+        axes = [np.arange(self.lo[i], self.hi[i] + 1e-9, self.grid_m) for i in range(2)]
+        spots = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+        gap = self.footprint_gap(spots, radius_m, occupied)
+        best = int(np.argmax(gap))
+        return spots[best], float(gap[best])
+
     def release_pose(
         self, T_base_ee: np.ndarray, T_ee_object: np.ndarray, radius_m: float, height_m: float
     ) -> np.ndarray | None:

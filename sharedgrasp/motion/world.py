@@ -134,6 +134,7 @@ class CollisionWorld:
         self._base_geom = base_geom
         self._disabled: set[str] = set()
         self._attached: dict[str, np.ndarray] = {}  # obstacle name -> its pose in the last arm joint's frame
+        self._carried: str | None = None  # the attached obstacle the hand holds until put_down
         self.set_obstacles(list(obstacles))
 
     # -- building -------------------------------------------------------------------------------
@@ -143,6 +144,8 @@ class CollisionWorld:
         if len(set(names)) != len(names):
             raise InputError(f"obstacle names must be unique, got {names}")
         self._attached = {k: v for k, v in self._attached.items() if k in names}
+        if self._carried not in self._attached:
+            self._carried = None
         last_joint = self.model.getJointId(ARM_JOINTS[-1])
         geom = pin.GeometryModel()
         first_arm_joint = self.model.getJointId(ARM_JOINTS[0])
@@ -215,9 +218,49 @@ class CollisionWorld:
         self.set_obstacles(list(self.obstacles.values()))
 
     def detach_all(self) -> None:
-        """Put every carried obstacle back where it was when it was attached."""
-        self._attached.clear()
+        """Put every obstacle attached for a check back where it was when it was attached (the
+        one the hand carries, :meth:`carry`, stays in the hand)."""
+        self._attached = {k: v for k, v in self._attached.items() if k == self._carried}
         self.set_obstacles(list(self.obstacles.values()))
+
+    @property
+    def carried(self) -> str | None:
+        """The obstacle the hand carries (:meth:`carry`), or None."""
+        return self._carried
+
+    def carry(self, obstacle: Obstacle, q: np.ndarray) -> None:
+        """The hand holds ``obstacle`` (where it is at configuration ``q`` (7,)) until
+        :meth:`put_down`: it moves with the last arm joint, is checked against every other
+        obstacle and is not one for the arm's links. Unlike :meth:`attach`, it stays attached
+        through :meth:`detach_all`."""
+        if self._carried is not None and self._carried != obstacle.name:
+            raise InputError(
+                f"the hand already carries {self._carried!r}; put it down before carrying {obstacle.name!r}"
+            )
+        self.replace_obstacle(obstacle)
+        self.attach(obstacle.name, q)
+        self._carried = obstacle.name
+
+    def carried_pose(self, q: np.ndarray) -> np.ndarray:
+        """The carried obstacle's pose (4, 4) in the base frame at configuration ``q`` (7,)."""
+        if self._carried is None:
+            raise InputError("the hand carries nothing")
+        q = self.arm.check_q(q)
+        pin.forwardKinematics(self.model, self.data, q)
+        oMi = self.data.oMi[self.model.getJointId(ARM_JOINTS[-1])].homogeneous
+        return oMi @ self._attached[self._carried]
+
+    def put_down(self, obstacle: Obstacle | None) -> None:
+        """The hand lets go of what it carries: it is ``obstacle`` from now on (where it came to
+        rest, under the carried one's name), or removed from the world (None: not known where)."""
+        if self._carried is None:
+            raise InputError("the hand carries nothing to put down")
+        name, self._carried = self._carried, None
+        if obstacle is not None and obstacle.name != name:
+            raise InputError(f"put_down got {obstacle.name!r} for the carried {name!r}")
+        self._attached.pop(name, None)
+        others = [o for o in self.obstacles.values() if o.name != name]
+        self.set_obstacles(others if obstacle is None else [*others, obstacle])
 
     def disable(self, *names: str) -> None:
         """Switch off every pair with these obstacles (e.g. the target during the final approach)."""

@@ -549,15 +549,22 @@ class SimulatedOperator(SharedControlResponse):
         prm = self.params
         view = self._place_obs.seen(t)
         gap_m = math.nan if view is None else self.perception.gap_m(self._seen(t)[:3, 3], view.gap_m)
-        if view is not None and not view.over_box and self._reaims < prm.max_place_reaims:
-            self._reaim(t, goal, view)
+        can_reaim = view is not None and self._reaims < prm.max_place_reaims
+        if can_reaim and not view.over_box:
+            self._reaim(t, goal, view, "object outside the box")
             return
+        stalled = self._lowered is not None and self._lowered[0] - gap_m < 0.5 * self._lowered[1]
         reason = None
         if view is None:
             reason = "object not seen"
         elif gap_m <= 2.0 * prm.release_gap_m:
             reason = f"gap seen {1e3 * gap_m:.1f} mm"
-        elif self._lowered is not None and self._lowered[0] - gap_m < 0.5 * self._lowered[1]:
+        elif stalled and can_reaim and view.to_free_spot_m is not None:
+            # Held up with a gap under it: caught on a wall's rim or a neighbour, or the hand
+            # stopped. A person does not let go of an object hanging there; it tries elsewhere.
+            self._reaim(t, goal, view, f"it did not descend, gap seen {1e3 * gap_m:.1f} mm")
+            return
+        elif stalled:
             reason = f"resting on something (gap seen {1e3 * gap_m:.1f} mm, it did not descend)"
         elif self._n_sub >= prm.max_submovements:
             reason = f"gave up lowering (gap seen {1e3 * gap_m:.1f} mm)"
@@ -578,19 +585,20 @@ class SimulatedOperator(SharedControlResponse):
             f"{self._n_sub}: lower {np.linalg.norm(seg.p1 - seg.p0):.4f} m in {seg.duration:.3f} s",
         )
 
-    def _reaim(self, t: float, goal: Goal, view: PlaceView) -> None:
-        """The held object is seen hanging outside the box (over a wall, e.g. pushed aside by
-        what is already in the box): a person does not let go there. The hand goes back up to
-        where the lowering began, moved over the middle of the box, and lowers again."""
-        assert self._T_over_box is not None and view.to_box_centre_m is not None
+    def _reaim(self, t: float, goal: Goal, view: PlaceView, why: str) -> None:
+        """The held object is seen where a person would not let go of it: hanging outside the
+        box (over a wall, e.g. pushed aside by what is already in the box), or held up above the
+        floor (caught on a rim or a neighbour). The hand goes back up to where the lowering
+        began, moved over the middle of the box's largest free space (the middle of the box
+        without that view), and lowers again."""
+        offset = view.to_free_spot_m if view.to_free_spot_m is not None else view.to_box_centre_m
+        assert self._T_over_box is not None and offset is not None
         self._reaims += 1
         T_over_box = self._T_over_box.copy()
-        T_over_box[:2, 3] += view.to_box_centre_m
+        T_over_box[:2, 3] += offset
         self._goal_override = dataclasses.replace(goal, T_base_ee=T_over_box)
         self._place_step, self._lowered, self._n_sub, self._unfollowed = None, None, 0, [0, 0]
-        self._log(
-            t, "re-aim", f"object outside the box: {np.linalg.norm(view.to_box_centre_m):.3f} m to its middle"
-        )
+        self._log(t, "re-aim", f"{why}: {np.linalg.norm(offset):.3f} m to the free space")
         self._phase, self._t_phase = "plan", t + self._uniform(self.params.reaction_time_s)
 
     def _release_when_still(self, t: float, goal: Goal) -> None:

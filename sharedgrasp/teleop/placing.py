@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from sharedgrasp.control.placing import BoxPlacer, PlacedObject
 from sharedgrasp.errors import InputError
 
 # An object whose centroid lies farther than this from the end-effector is not the held one.
@@ -38,24 +39,31 @@ class PlaceView:
         Horizontal offset from the held object's centre to the middle of the box [m] (base x, y),
         when the object is not over the box's inside (hanging over a wall or beside the box);
         None when it is over the inside.
+    to_free_spot_m : (2,) array or None
+        Where the held object's footprint crosses a wall of the box or an object already in it
+        (it can catch on the rim or on that object): the horizontal offset from its centre to
+        the middle of the largest free space on the box floor [m]. None where it hangs over
+        free floor.
     """
 
     gap_m: float
     speed_m_s: float
     to_box_centre_m: np.ndarray | None = None
+    to_free_spot_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gap_m) and math.isfinite(self.speed_m_s) and self.speed_m_s >= 0):
             raise InputError(
                 f"PlaceView needs a finite gap_m and a finite speed_m_s >= 0, got {self.gap_m!r}, {self.speed_m_s!r}"
             )
-        if self.to_box_centre_m is not None:
-            offset = np.asarray(self.to_box_centre_m, dtype=float)
+        for name in ("to_box_centre_m", "to_free_spot_m"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            offset = np.asarray(value, dtype=float)
             if offset.shape != (2,) or not np.all(np.isfinite(offset)):
-                raise InputError(
-                    f"PlaceView.to_box_centre_m must be None or a finite (2,) offset [m], got {self.to_box_centre_m!r}"
-                )
-            object.__setattr__(self, "to_box_centre_m", offset)
+                raise InputError(f"PlaceView.{name} must be None or a finite (2,) offset [m], got {value!r}")
+            object.__setattr__(self, name, offset)
 
     @property
     def over_box(self) -> bool:
@@ -75,7 +83,9 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
     ``p_base_ee`` (within :data:`MAX_HOLD_DISTANCE_M`); None when there is none. The surface
     under it is the highest of: the box floor (the table top outside the box footprint) and
     the top of every other object whose bounding box overlaps the held one's in x-y. Outside
-    the box's inside the view also shows which way the middle of the box is.
+    the box's inside the view also shows which way the middle of the box is; where the held
+    object's footprint crosses a wall or an object in the box, it shows where the largest free
+    space on the box floor is (:meth:`BoxPlacer.roomiest_spot` around the objects in the box).
     """
     p_ee = np.asarray(p_base_ee, dtype=float)
     if p_ee.shape != (3,) or not np.all(np.isfinite(p_ee)):
@@ -92,16 +102,31 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
     box = scene.box
     over_box = box.above_inside(centre_xy)
     support_z = float(box.inner_min_m[2]) if over_box else float(scene.table.top_height_m)
+    in_box = []
     for oid, obj in scene.objects.items():
         if oid == held:
             continue
         o_lo, o_hi = _aabb(obj.body_id, scene.client)
+        o_xy = (o_lo[:2] + o_hi[:2]) / 2
+        if box.above_inside(o_xy):
+            in_box.append(PlacedObject(o_xy, float(np.max(o_hi[:2] - o_lo[:2])) / 2, float(o_hi[2])))
         overlaps = bool(np.all(o_lo[:2] < hi[:2]) and np.all(lo[:2] < o_hi[:2]))
         o_top_z = _height_span_m(scene, oid)[1]
         if overlaps and o_top_z <= bottom_z + 0.02:  # under the held object, not beside it
             support_z = max(support_z, o_top_z)
     to_centre = None if over_box else (box.inner_min_m[:2] + box.inner_max_m[:2]) / 2 - centre_xy
-    return PlaceView(bottom_z - support_z, scene.object_speed(held), to_centre)
+    radius_m = float(scene.objects[held].model.profile.radius_m)
+    floor = BoxPlacer(box.inner_min_m, box.inner_max_m)
+    # The footprint: the bounding box in x-y (a tilted object's too) against the walls, the
+    # object's radius against the others.
+    half_m = float(np.max(hi[:2] - lo[:2])) / 2
+    to_free = None
+    if (
+        floor.footprint_gap(centre_xy, half_m, []) < 0.0
+        or floor.footprint_gap(centre_xy, radius_m, in_box) < 0.0
+    ):
+        to_free = floor.roomiest_spot(radius_m, in_box)[0] - centre_xy
+    return PlaceView(bottom_z - support_z, scene.object_speed(held), to_centre, to_free)
 
 
 def _height_span_m(scene, object_id: str) -> tuple[float, float]:
