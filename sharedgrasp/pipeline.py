@@ -38,6 +38,7 @@ from sharedgrasp.motion.world import CollisionWorld, Obstacle
 from sharedgrasp.planning import GraspPlanner, Plan, PlannerConfig
 from sharedgrasp.run_record import RunFacts, RunRecord, RunResult
 from sharedgrasp.scene_monitor import KNOCKED_OVER_TILT_DEG, SETTLE_AFTER_OPERATOR_S, SceneMonitor
+from sharedgrasp.sim.contact_spikes import ContactSpikes
 from sharedgrasp.sim.scene import Scene
 from sharedgrasp.sim.world import World, WorldConfig
 from sharedgrasp.sim.xtion import Xtion, XtionConfig
@@ -248,6 +249,9 @@ class Session:
         self.device: InputDevice = device or self._simulated_operator(p_hand0, q_hand0)
         if config.faults.device_faults:
             self.device = FaultyDevice(self.device, config.faults, seed)
+        self._spikes = (
+            ContactSpikes(self.scene, config.faults, seed) if config.faults.physics_faults else None
+        )
 
     def _head_tracker(self, mapper: MotionMapper) -> HeadTracker | None:
         """The head's tracker of the headset when the condition shows the view in the HMD (SC,
@@ -415,6 +419,8 @@ class Session:
             command = loop.step(t_s, sample, self._measured())
             self._command_robot(t_s, command)
             self._follow_headset(sample)
+            if self._spikes is not None:
+                self._spikes.before_step(t_s, self.dt_s)
             self.world.step_for(self.dt_s)
             t_s = (tick + 1) * self.dt_s
             excepted = loop.guard_excepted(command.control.state.value) if loop.guard is not None else ""
@@ -473,7 +479,8 @@ class Session:
 
     def _fault_summary(self) -> dict | None:
         """What the injected faults did (None without faults)."""
-        if not (self.config.faults.device_faults or self.config.faults.xtion_faults):
+        faults = self.config.faults
+        if not (faults.device_faults or faults.xtion_faults or faults.physics_faults):
             return None
         out = {}
         if isinstance(self.device, FaultyDevice):
@@ -483,6 +490,8 @@ class Session:
                 "frames_lost": self._xtion.frames_lost,
                 "frames_with_holes": self._xtion.frames_with_holes,
             }
+        if self._spikes is not None:
+            out["contact_spikes"] = self._spikes.summary()
         return out
 
 

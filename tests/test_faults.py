@@ -184,3 +184,44 @@ def test_xtion_frames_are_lost_and_have_holes_of_the_configured_share():
         assert 0.05 < holes.mean() <= 0.1 + 1e-9  # rectangles may overlap
         assert len(f.points_base) == f.valid.sum() == len(f.colors)
         assert np.all(np.isfinite(f.points_base))
+
+
+def test_contact_spikes_fling_objects_at_the_configured_rate_and_speed():
+    """In a pybullet scene: spikes arrive as a Poisson process of the configured rate, each adds
+    exactly the configured speed to one object's velocity, upwards or level, and a seed gives the
+    same spikes."""
+    from sharedgrasp.sim import Scene, World
+    from sharedgrasp.sim.contact_spikes import ContactSpikes
+
+    config = FaultConfig(contact_spike_rate_hz=2.0, contact_spike_speed_m_s=0.2)
+    assert config.physics_faults and not FaultConfig().physics_faults
+    with World() as world:
+        scene = Scene.build(world, "multi")
+        spikes = ContactSpikes(scene, config, seed=3)
+        import pybullet as p
+
+        for k in range(1000):  # 10 s of 10 ms steps, the objects at rest before each kick
+            t = k * 0.01
+            for obj in scene.objects.values():
+                p.resetBaseVelocity(obj.body_id, [0, 0, 0], [0, 0, 0], physicsClientId=scene.client)
+            n_before = len(spikes.spikes)
+            spikes.before_step(t, 0.01)
+            if len(spikes.spikes) == n_before + 1:  # one spike in this step
+                body = scene.objects[spikes.spikes[-1][1]].body_id
+                v = np.asarray(p.getBaseVelocity(body, physicsClientId=scene.client)[0])
+                assert np.linalg.norm(v) == pytest.approx(0.2, rel=1e-6) and v[2] >= 0.0
+        n = len(spikes.spikes)
+        assert 8 <= n <= 35  # Poisson(20): outside [8, 35] has probability below 1e-3
+        assert {o for _, o in spikes.spikes} == set(scene.objects)  # every object is hit sometime
+        again = ContactSpikes(scene, config, seed=3)
+        for k in range(1000):
+            again.before_step(k * 0.01, 0.01)
+        assert again.spikes == spikes.spikes
+        assert spikes.summary()["spikes"] == n
+
+
+def test_contact_spike_configuration_is_validated():
+    with pytest.raises(ConfigError, match="contact_spike_speed_m_s must be finite and >= 0"):
+        from_dict(RunConfig, {"faults": {"contact_spike_speed_m_s": -1.0}})
+    with pytest.raises(ConfigError, match="contact_spike_rate_hz: expected a finite number"):
+        from_dict(RunConfig, {"faults": {"contact_spike_rate_hz": float("inf")}})

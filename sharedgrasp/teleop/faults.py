@@ -13,7 +13,11 @@ what goes wrong; everything is off by default and every random choice comes from
   last one is delivered again, with its old time stamp); a selection made meanwhile arrives
   with the first sample after the stall;
 - Xtion frames lost (the capture waits for the next frame) or with holes (rectangles of the
-  depth image with no measurement).
+  depth image with no measurement);
+- contact spikes: now and then a physics step resolves a contact with a spike, and one object
+  (chosen at random: standing, held or in the box) is flung with ``contact_spike_speed_m_s``
+  (:class:`~sharedgrasp.sim.contact_spikes.ContactSpikes`), as a penetrating contact resolved
+  in one step does in a physics engine.
 
 :class:`FaultyDevice` wraps any :class:`~sharedgrasp.teleop.devices.InputDevice`;
 :class:`FaultyXtion` wraps a :class:`~sharedgrasp.sim.xtion.Xtion`. Both count what they did
@@ -50,6 +54,8 @@ class FaultConfig:
     xtion_frame_loss_fraction: float = 0.0  # share of Xtion frames lost
     xtion_hole_fraction: float = 0.0  # share of each frame's pixels in holes (rectangles)
     xtion_holes: int = 3  # rectangles per frame carrying the hole share
+    contact_spike_rate_hz: float = 0.0  # onsets of contact spikes per second
+    contact_spike_speed_m_s: float = 0.3  # the speed a spike adds to the object it hits
 
     def validate(self) -> None:
         shares = {
@@ -68,6 +74,8 @@ class FaultConfig:
             "latency_spike_s": self.latency_spike_s,
             "latency_spike_delay_s": self.latency_spike_delay_s,
             "stall_s": self.stall_s,
+            "contact_spike_rate_hz": self.contact_spike_rate_hz,
+            "contact_spike_speed_m_s": self.contact_spike_speed_m_s,
         }
         for name, value in lengths.items():
             if not (math.isfinite(value) and value >= 0.0):
@@ -89,6 +97,10 @@ class FaultConfig:
     @property
     def xtion_faults(self) -> bool:
         return bool(self.xtion_frame_loss_fraction or self.xtion_hole_fraction)
+
+    @property
+    def physics_faults(self) -> bool:
+        return bool(self.contact_spike_rate_hz and self.contact_spike_speed_m_s)
 
 
 @dataclass
