@@ -56,6 +56,7 @@ class HoldingPlant:
         self.release: tuple[float, float, float] | None = None  # (t, true gap, object speed)
         self.released_over_box: bool | None = None
         self.z_after_release: list[float] = []
+        self.path: list[np.ndarray] = []  # the object's bottom centre, every sample
 
     def observe(self, t_s: float) -> np.ndarray:
         return self.T
@@ -93,6 +94,7 @@ class HoldingPlant:
             self.p_object[2] = FLOOR_Z_M
             self.z_after_release.append(float(self.T[2, 3]))
         self._history = [*self._history[1:], self.p_object.copy()]
+        self.path.append(self.p_object.copy())
         self.v_object = (self._history[-1] - self._history[0]) * RATE_HZ / (len(self._history) - 1)
 
 
@@ -205,6 +207,11 @@ def test_an_object_held_up_with_a_gap_under_it_is_moved_to_the_free_space_and_le
     _, gap_m, _ = plant.release
     assert gap_m < 0.02  # let go low, on the floor's side of the rim
     assert plant.p_object[0] < 0.47
+    # Up first, then across: when it leaves the rim's side it is back at the lowering's start
+    # height (17 cm above the floor), not dragged sideways at the rim's height.
+    path = np.array(plant.path)
+    leaves = int(np.argmax(path[:, 0] < 0.47))
+    assert path[leaves, 2] > FLOOR_Z_M + 0.15
     # A negative control: without re-aiming it is let go on the rim, 8 cm up.
     op0, plant0 = run(2, t_end=60.0, params=OperatorParams(max_place_reaims=0), **ledge)
     assert "re-aim" not in [e.kind for e in op0.events]
@@ -267,6 +274,9 @@ def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_objec
         view = place_view_in_scene(scene, p_ee)
         assert view.gap_m == pytest.approx(0.03, abs=1e-6) and view.speed_m_s == 0.0
         assert view.to_free_spot_m is None  # over free floor: nothing to catch on
+        # To cross the box it must rise to 2 cm above the rim (the box is otherwise empty).
+        rise = box.inner_max_m[2] + 0.02 - (box.inner_min_m[2] + 0.03)
+        assert view.rise_to_clear_m == pytest.approx(rise, abs=1e-6)
         # Another bottle lying under it: the surface is that bottle's top.
         R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # axis along +x
         T_b = np.eye(4)

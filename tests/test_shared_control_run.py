@@ -14,7 +14,7 @@ from sharedgrasp.pipeline import RunConfig, Session
 
 @pytest.fixture(scope="module")
 def sc_run():
-    config = from_dict(RunConfig, {"scenario": "multi", "condition": "sc", "max_duration_s": 60.0})
+    config = from_dict(RunConfig, {"scenario": "multi", "condition": "sc", "max_duration_s": 75.0})
     session = Session(config, seed=0)
     try:
         result = session.run()

@@ -233,6 +233,7 @@ class SimulatedOperator(SharedControlResponse):
         self._T_over_box: np.ndarray | None = None  # where the lowering started
         self._lowered: tuple[float, float] | None = None  # last lowering: gap seen, drop asked [m]
         self._reaims = 0  # times this release was aimed again (the object seen outside the box)
+        self._reaim_over: Goal | None = None  # a re-aim's second goal: over the free space
         self.events: list[OperatorEvent] = []
         # behaviour state
         self._goal_i = 0
@@ -370,7 +371,7 @@ class SimulatedOperator(SharedControlResponse):
     def _start_goal(self, t: float) -> None:
         self._goal_override = None
         self._place_step = None
-        self._reaims = 0
+        self._reaims, self._reaim_over = 0, None
         if self._goal_i >= len(self.goals):
             self._phase = "done"
             self._log(t, "done")
@@ -464,6 +465,9 @@ class SimulatedOperator(SharedControlResponse):
             R_err = np.eye(3)
         if pos_ok and rot_ok:
             self._log(t, "reached", f"{goal.label}: {self._n_sub} sub-movements")
+            if self._reaim_over is not None:
+                self._reaim_across(t)
+                return
             if self._lowers_before(t, goal):
                 self._start_lowering(t, goal)
                 return
@@ -472,6 +476,9 @@ class SimulatedOperator(SharedControlResponse):
             return
         if self._n_sub >= self.params.max_submovements:
             self._log(t, "gave_up", f"{goal.label}: perceived error {np.linalg.norm(e_pos):.4f} m")
+            if self._reaim_over is not None:  # as high as it gets: across now
+                self._reaim_across(t)
+                return
             self._phase = "act"
             self._act(t, goal)
             return
@@ -588,17 +595,30 @@ class SimulatedOperator(SharedControlResponse):
     def _reaim(self, t: float, goal: Goal, view: PlaceView, why: str) -> None:
         """The held object is seen where a person would not let go of it: hanging outside the
         box (over a wall, e.g. pushed aside by what is already in the box), or held up above the
-        floor (caught on a rim or a neighbour). The hand goes back up to where the lowering
-        began, moved over the middle of the box's largest free space (the middle of the box
-        without that view), and lowers again."""
+        floor (caught on a rim or a neighbour). The hand goes straight up from where it is seen,
+        to where the lowering began or higher, until the object clears the rim and the box's
+        contents (a sideways move low in the box drags it through them), then over the middle of
+        the box's largest free space (the middle of the box without that view), and lowers
+        again."""
         offset = view.to_free_spot_m if view.to_free_spot_m is not None else view.to_box_centre_m
         assert self._T_over_box is not None and offset is not None
         self._reaims += 1
-        T_over_box = self._T_over_box.copy()
-        T_over_box[:2, 3] += offset
-        self._goal_override = dataclasses.replace(goal, T_base_ee=T_over_box)
+        T_up = goal.T_base_ee.copy()
+        T_up[:3, 3] = self._seen(t)[:3, 3]
+        T_up[2, 3] = max(float(self._T_over_box[2, 3]), T_up[2, 3] + view.rise_to_clear_m)
+        T_over = T_up.copy()
+        T_over[:2, 3] += offset
+        self._goal_override = dataclasses.replace(goal, T_base_ee=T_up)
+        self._reaim_over = dataclasses.replace(goal, T_base_ee=T_over)
         self._place_step, self._lowered, self._n_sub, self._unfollowed = None, None, 0, [0, 0]
         self._log(t, "re-aim", f"{why}: {np.linalg.norm(offset):.3f} m to the free space")
+        self._phase, self._t_phase = "plan", t + self._uniform(self.params.reaction_time_s)
+
+    def _reaim_across(self, t: float) -> None:
+        """Up and clear of the box's contents: now over the free space (:meth:`_reaim`)."""
+        self._goal_override, self._reaim_over = self._reaim_over, None
+        self._n_sub, self._unfollowed = 0, [0, 0]
+        self._log(t, "re_aim_across", "clear of the box's contents: over the free space")
         self._phase, self._t_phase = "plan", t + self._uniform(self.params.reaction_time_s)
 
     def _release_when_still(self, t: float, goal: Goal) -> None:

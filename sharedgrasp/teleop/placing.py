@@ -21,6 +21,8 @@ from sharedgrasp.errors import InputError
 
 # An object whose centroid lies farther than this from the end-effector is not the held one.
 MAX_HOLD_DISTANCE_M = 0.15
+# How far above the rim and the box's contents a person carries an object across the box [m].
+CLEAR_ABOVE_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -44,14 +46,22 @@ class PlaceView:
         (it can catch on the rim or on that object): the horizontal offset from its centre to
         the middle of the largest free space on the box floor [m]. None where it hangs over
         free floor.
+    rise_to_clear_m : float
+        How far the held object's lowest point must rise to pass 2 cm above the box's rim and
+        above every object in the box [m] (0 when it already does).
     """
 
     gap_m: float
     speed_m_s: float
     to_box_centre_m: np.ndarray | None = None
     to_free_spot_m: np.ndarray | None = None
+    rise_to_clear_m: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.rise_to_clear_m) and self.rise_to_clear_m >= 0):
+            raise InputError(
+                f"PlaceView.rise_to_clear_m must be finite and >= 0, got {self.rise_to_clear_m!r}"
+            )
         if not (math.isfinite(self.gap_m) and math.isfinite(self.speed_m_s) and self.speed_m_s >= 0):
             raise InputError(
                 f"PlaceView needs a finite gap_m and a finite speed_m_s >= 0, got {self.gap_m!r}, {self.speed_m_s!r}"
@@ -126,7 +136,9 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
         or floor.footprint_gap(centre_xy, radius_m, in_box) < 0.0
     ):
         to_free = floor.roomiest_spot(radius_m, in_box)[0] - centre_xy
-    return PlaceView(bottom_z - support_z, scene.object_speed(held), to_centre, to_free)
+    highest_z = max([float(box.inner_max_m[2]), *(o.top_z_m for o in in_box)])
+    rise_m = max(0.0, highest_z + CLEAR_ABOVE_M - bottom_z)
+    return PlaceView(bottom_z - support_z, scene.object_speed(held), to_centre, to_free, rise_m)
 
 
 def _height_span_m(scene, object_id: str) -> tuple[float, float]:
