@@ -36,7 +36,7 @@ from sharedgrasp.messages import (
 from sharedgrasp.motion.branch import BranchSwitch
 from sharedgrasp.motion.guard import CollisionGuard
 from sharedgrasp.motion.planner import JointPlanner
-from sharedgrasp.motion.world import Obstacle
+from sharedgrasp.motion.world import Obstacle, settled_in_box
 from sharedgrasp.teleop.filter import KalmanPoseFilter
 from sharedgrasp.teleop.mapping import FilteredHandMapper, MotionMapper
 
@@ -290,35 +290,17 @@ class TeleopLoop:
                 self._T_ee_carried = T_ee_object
 
     def _put_down(self) -> None:
-        """The carried object let go: over the box's inside it stays in the world, upright where
-        it was let go, its bottom on the highest of the box floor and the tops of the objects
-        already under it (the operator lowers it onto them before letting go); elsewhere (it fell
-        beside the box) it is removed, since the robot does not know where it landed."""
+        """The carried object let go: over the box's inside it stays in the world where it was
+        let go (:func:`~sharedgrasp.motion.world.settled_in_box`); elsewhere (it fell beside the
+        box) it is removed, since the robot does not know where it landed."""
         world = self.motion.world
         name = world.carried
-        T = world.carried_pose(self.q_cmd_rad)
-        geometry = world.obstacles[name].geometry
+        carried = dataclasses.replace(
+            world.obstacles[name], T_base_obstacle=world.carried_pose(self.q_cmd_rad)
+        )
         self._T_ee_carried = None
-        rest = None
-        if self._box_inner_m is not None and isinstance(geometry, coal.Cylinder):
-            lo, hi = self._box_inner_m
-            r, h = float(geometry.radius), 2.0 * float(geometry.halfLength)
-            xy = T[:2, 3]
-            if np.all(xy >= lo[:2]) and np.all(xy <= hi[:2]):
-                a_z = abs(float(T[2, 2]))
-                bottom_z = T[2, 3] - 0.5 * h * a_z - r * math.sqrt(max(0.0, 1.0 - a_z * a_z))
-                support_z = float(lo[2])
-                for o in world.obstacles.values():
-                    g = o.geometry
-                    if o.name == name or not isinstance(g, coal.Cylinder):
-                        continue
-                    top_z = float(o.T_base_obstacle[2, 3]) + float(g.halfLength)
-                    beside = np.linalg.norm(o.T_base_obstacle[:2, 3] - xy) >= r + float(g.radius)
-                    if not beside and top_z <= bottom_z + 0.02:
-                        support_z = max(support_z, top_z)
-                T_bottom = np.eye(4)
-                T_bottom[:2, 3], T_bottom[2, 3] = xy, support_z
-                rest = Obstacle.cylinder(name, r, h, T_bottom)
+        others = [o for o in world.obstacles.values() if o.name != name]
+        rest = None if self._box_inner_m is None else settled_in_box(carried, self._box_inner_m, others)
         world.put_down(rest)
 
     def _held_in_hand(self) -> tuple[Obstacle, np.ndarray] | None:
