@@ -235,7 +235,7 @@ class Session:
             pose_filter=KalmanPoseFilter(config.filter), mapper=mapper, ik=NullSpaceIK(self.arm, config.ik),
             policy=self.policy, targets=targets, controller_config=config.controller, motion=self.motion,
             box_placer=box_placer, guard=CollisionGuard(world, config.guard) if guarded else None,
-            branch=branch, box_inner_m=(self.scene.box.inner_min_m, self.scene.box.inner_max_m),
+            branch=branch,
         )  # fmt: skip
         self.head = self._head_tracker(mapper) if head_follows_headset else None
         self.head_trace: HeadTrace | None = None

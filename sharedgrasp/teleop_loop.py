@@ -36,7 +36,7 @@ from sharedgrasp.messages import (
 from sharedgrasp.motion.branch import BranchSwitch
 from sharedgrasp.motion.guard import CollisionGuard
 from sharedgrasp.motion.planner import JointPlanner
-from sharedgrasp.motion.world import Obstacle, settled_in_box
+from sharedgrasp.motion.world import Obstacle
 from sharedgrasp.teleop.filter import KalmanPoseFilter
 from sharedgrasp.teleop.mapping import FilteredHandMapper, MotionMapper
 
@@ -79,10 +79,6 @@ class TeleopLoop:
         Plans the robot's own joint motions (the takeover, the branch switch); under SC.
     box_placer : BoxPlacer, optional
         Placing assistance: where in the box to let go of the held object.
-    box_inner_m : (lower (3,), upper (3,)) arrays, optional
-        The box's inner corners [m] (x, y between the walls; z of the floor and of the walls'
-        top). With a ``motion`` planner, an object let go over the box stays in the collision
-        world, standing on the floor or on what it is let go above (see :meth:`_put_down`).
     guard : CollisionGuard, optional
         Keeps every IK step out of collision with what the robot knows of the scene.
     branch : BranchSwitch, optional
@@ -105,7 +101,6 @@ class TeleopLoop:
         box_placer: BoxPlacer | None = None,
         guard: CollisionGuard | None = None,
         branch: BranchSwitch | None = None,
-        box_inner_m: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.arm = arm
         self.dt_s = dt_s
@@ -118,9 +113,6 @@ class TeleopLoop:
         self.guard = guard
         self.branch = branch
         self._box_placer = box_placer
-        self._box_inner_m = (
-            None if box_inner_m is None else tuple(np.asarray(b, dtype=float) for b in box_inner_m)
-        )
         self._T_ee_carried: np.ndarray | None = None  # the carried object's pose in the end-effector frame
         self.controller = SharedController(
             policy, targets, controller_config, motion=motion,
@@ -273,7 +265,7 @@ class TeleopLoop:
         """Keep the collision world's held object with the hand: from the lift's end (the
         operator takes over, ``post_grasping``) the selected object moves with the last arm joint,
         and the guard keeps it off the table, the box and the other objects as it keeps the links;
-        let go, it is put down (:meth:`_put_down`)."""
+        let go, it leaves the world (:meth:`_put_down`)."""
         if self.motion is None:
             return
         world = self.motion.world
@@ -290,18 +282,13 @@ class TeleopLoop:
                 self._T_ee_carried = T_ee_object
 
     def _put_down(self) -> None:
-        """The carried object let go: over the box's inside it stays in the world where it was
-        let go (:func:`~sharedgrasp.motion.world.settled_in_box`); elsewhere (it fell beside the
-        box) it is removed, since the robot does not know where it landed."""
-        world = self.motion.world
-        name = world.carried
-        carried = dataclasses.replace(
-            world.obstacles[name], T_base_obstacle=world.carried_pose(self.q_cmd_rad)
-        )
+        """The carried object let go (over the box, or dropped): out of the collision world, as
+        the robot does not perceive the box's contents. (Kept in the world, upright where it was
+        let go, the next lowering's guard held the hand off that model in the tight box, and the
+        open fingers, still around the object just let go, started inside it: two of the default
+        study's SC trials failed that way; see docs/assistance.md.)"""
         self._T_ee_carried = None
-        others = [o for o in world.obstacles.values() if o.name != name]
-        rest = None if self._box_inner_m is None else settled_in_box(carried, self._box_inner_m, others)
-        world.put_down(rest)
+        self.motion.world.put_down()
 
     def _held_in_hand(self) -> tuple[Obstacle, np.ndarray] | None:
         """The selected object's obstacle and its pose in the end-effector frame, held as it was

@@ -350,7 +350,7 @@ def test_a_hand_that_starts_touching_the_target_never_goes_deeper_into_it(arm):
         world.distance_to("nothing")
 
 
-def test_a_carried_object_stays_in_the_hand_through_detach_all_and_is_put_down_where_told(arm):
+def test_a_carried_object_stays_in_the_hand_through_detach_all_until_it_is_put_down(arm):
     q = arm.q_prefer.copy()
     T_ee = arm.fk(q)
     T = np.eye(4)
@@ -372,19 +372,14 @@ def test_a_carried_object_stays_in_the_hand_through_detach_all_and_is_put_down_w
     assert world.in_collision(lowered, with_clearance=False) and world.proximity(lowered).link == "held"
     with pytest.raises(InputError, match="already carries 'held'"):
         world.carry(other, q)
-    # Put down in a new place: an obstacle there, no longer moving with the hand.
-    placed = Obstacle.cylinder("held", 0.03, 0.2, pose_at([1.0, 0.5, 0.0]))
-    world.put_down(placed)
-    assert world.carried is None and world.obstacles["held"] is placed
+    # Put down: out of the world, and nothing is carried any more.
+    world.put_down()
+    assert world.carried is None and "held" not in world.obstacles
     assert not world.in_collision(lowered, with_clearance=False)
     with pytest.raises(InputError, match="carries nothing"):
-        world.put_down(None)
+        world.put_down()
     with pytest.raises(InputError, match="carries nothing"):
         world.carried_pose(q)
-    # Put down where the robot does not know: removed.
-    world.carry(world.obstacles["held"], q)
-    world.put_down(None)
-    assert "held" not in world.obstacles and world.carried is None
 
 
 def pose_at(p):

@@ -16,10 +16,20 @@ from sharedgrasp.pipeline import RunConfig, Session
 def sc_run():
     config = from_dict(RunConfig, {"scenario": "multi", "condition": "sc", "max_duration_s": 75.0})
     session = Session(config, seed=0)
+    carried = []  # per tick: the controller's state and what the collision world carries
+
+    def each_tick(t_s, placed, total):
+        carried.append((session.loop.controller.state.value, session.collision_world.carried))
+
     try:
-        result = session.run()
+        result = session.run(progress=each_tick)
         first = session.tasks[0].name
-        state = {"first_in_box": session.scene.in_box(first), "plan": session.plan, "scene": session.scene}
+        state = {
+            "first_in_box": session.scene.in_box(first),
+            "plan": session.plan,
+            "scene": session.scene,
+            "carried": carried,
+        }
         truth = {
             oid: session.scene.objects[oid].T_base_object_initial[:3, 3] for oid in session.scene.objects
         }
@@ -50,6 +60,18 @@ def test_the_default_run_places_every_bottle_without_knocking_any_over(sc_run):
     assert result.summary["success"] and result.summary["objects_placed"] == 3
     assert not [e for e in result.events if "knocked over" in e.text]
     assert [row["object"] for row in result.summary["per_object"]] == ["bottle_1", "bottle_3", "bottle_2"]
+
+
+def test_the_collision_world_carries_the_grasped_bottle_exactly_while_the_operator_carries_it(sc_run):
+    """From the lift's end (post_grasping) to the release the bottle moves with the hand in the
+    collision world, so the guard keeps it off the rim and the other bottles; let go, it leaves."""
+    _, state, _ = sc_run
+    ticks = state["carried"]
+    carrying = [c is not None for _, c in ticks]
+    assert any(carrying)
+    assert all((s == "post_grasping") == held for (s, _), held in zip(ticks, carrying, strict=True))
+    carried_names = {c for _, c in ticks if c is not None}
+    assert carried_names == {"object_1", "object_2", "object_3"}  # each bottle, once carried
 
 
 def test_invariants_over_the_whole_run(sc_run):

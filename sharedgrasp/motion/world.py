@@ -92,39 +92,6 @@ def cylinder_from_points(
     return Obstacle.cylinder(name, max(radius, 1e-3), max(z_hi - z_lo, 1e-3), T)
 
 
-def settled_in_box(
-    carried: Obstacle, box_inner_m: tuple[np.ndarray, np.ndarray], others: list[Obstacle]
-) -> Obstacle | None:
-    """Where a cylinder let go at ``carried.T_base_obstacle`` comes to rest in a box whose inner
-    corners are ``box_inner_m`` (lower (3,), upper (3,) [m]; z: the floor's and the walls' top):
-    upright under the point it was let go at, its bottom on the highest of the box floor and the
-    tops of the ``others`` (upright cylinders) whose footprint it overlaps and that are under it,
-    not beside it (their top at most 2 cm above its bottom). None when it is not a cylinder or
-    was let go outside the box's inside.
-
-    A model, not a perception: the operator lowers the object to within millimetres of what it
-    stands on before letting go (``docs/operator.md``, "Placing"), so it lands about there."""
-    geometry, T = carried.geometry, np.asarray(carried.T_base_obstacle, dtype=float)
-    lo, hi = (np.asarray(b, dtype=float) for b in box_inner_m)
-    xy = T[:2, 3]
-    if not isinstance(geometry, coal.Cylinder) or not (np.all(xy >= lo[:2]) and np.all(xy <= hi[:2])):
-        return None
-    r, h = float(geometry.radius), 2.0 * float(geometry.halfLength)
-    a_z = abs(float(T[2, 2]))
-    bottom_z = T[2, 3] - 0.5 * h * a_z - r * np.sqrt(max(0.0, 1.0 - a_z * a_z))
-    support_z = float(lo[2])
-    for o in others:
-        if not isinstance(o.geometry, coal.Cylinder):
-            continue
-        top_z = float(o.T_base_obstacle[2, 3]) + float(o.geometry.halfLength)
-        beside = np.linalg.norm(o.T_base_obstacle[:2, 3] - xy) >= r + float(o.geometry.radius)
-        if not beside and top_z <= bottom_z + 0.02:
-            support_z = max(support_z, top_z)
-    T_bottom = np.eye(4)
-    T_bottom[:2, 3], T_bottom[2, 3] = xy, support_z
-    return Obstacle.cylinder(carried.name, r, h, T_bottom)
-
-
 def _open_hand_model(arm: ArmModel) -> tuple[pin.Model, pin.GeometryModel]:
     """The 7-joint arm with the fingers locked open, and its collision geometry."""
     full = arm.full_model
@@ -283,17 +250,13 @@ class CollisionWorld:
         oMi = self.data.oMi[self.model.getJointId(ARM_JOINTS[-1])].homogeneous
         return oMi @ self._attached[self._carried]
 
-    def put_down(self, obstacle: Obstacle | None) -> None:
-        """The hand lets go of what it carries: it is ``obstacle`` from now on (where it came to
-        rest, under the carried one's name), or removed from the world (None: not known where)."""
+    def put_down(self) -> None:
+        """The hand lets go of what it carries: it leaves the world (where it lands is not known)."""
         if self._carried is None:
             raise InputError("the hand carries nothing to put down")
         name, self._carried = self._carried, None
-        if obstacle is not None and obstacle.name != name:
-            raise InputError(f"put_down got {obstacle.name!r} for the carried {name!r}")
         self._attached.pop(name, None)
-        others = [o for o in self.obstacles.values() if o.name != name]
-        self.set_obstacles(others if obstacle is None else [*others, obstacle])
+        self.set_obstacles([o for o in self.obstacles.values() if o.name != name])
 
     def disable(self, *names: str) -> None:
         """Switch off every pair with these obstacles (e.g. the target during the final approach)."""
