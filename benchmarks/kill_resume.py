@@ -95,6 +95,9 @@ COMMANDS = {
 }
 
 
+MAX_INVOCATIONS_PER_KILL = 5
+
+
 def check_file(path: Path) -> str | None:
     """Why ``path`` is not a complete file of its kind, or None."""
     suffix = path.suffix
@@ -171,16 +174,27 @@ def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root
     out = root / name
     shutil.rmtree(out, ignore_errors=True)
     seen: dict[str, dict] = {}
-    result = {"kills": 0, "survived": 0, "lost": 0, "partial_read": 0, "finished_early": 0, "problems": []}
-    for k in range(kills):
+    result = {
+        "kills": 0, "survived": 0, "lost": 0, "partial_read": 0, "finished_early": 0, "cycles": 0,
+        "invocations": 0, "problems": [],
+    }  # fmt: skip
+    # Invocations until ``kills`` of them were killed: one that ends before its kill has finished
+    # the command; once its outputs are checked the folder is cleared and a new cycle begins, so
+    # every kill lands in real work (the cap bounds a command too quick for its kill window).
+    k = -1
+    while result["kills"] < kills and result["invocations"] < MAX_INVOCATIONS_PER_KILL * kills:
+        k += 1
+        result["invocations"] += 1
         if cmd.clean_start:
             shutil.rmtree(out, ignore_errors=True)
-        proc = start(cmd, out, 0, resume=k > 0 or bool(cmd.resume and out.exists()))
+        proc = start(cmd, out, 0, resume=out.exists())
         delay = float(rng.uniform(*cmd.kill_window_s))
         sig = signal.SIGKILL if rng.random() < 0.5 else signal.SIGINT
+        finished = False
         try:
             proc.wait(timeout=delay)
-            result["finished_early"] += 1  # it ended before the kill: the job is done
+            result["finished_early"] += 1  # it ended before the kill: the command is done
+            finished = True
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, sig)
             try:
@@ -205,11 +219,22 @@ def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root
                 result["lost"] += 1
                 result["problems"].append(f"kill {k} ({sig.name}): finished job {job} lost or rewritten")
         seen.update(snap)
+        if finished:
+            missing = [f for f in cmd.finals if not (out / f).is_file()]
+            if missing or proc.returncode not in (0, 3):
+                ok = False
+                result["problems"].append(
+                    f"invocation {k} finished with exit {proc.returncode}, missing {missing}"
+                )
+            result["cycles"] += 1
+            shutil.rmtree(out, ignore_errors=True)  # a new cycle from nothing
+            seen.clear()
         result["survived"] += int(ok)
-        print(f"{name} kill {k} after {delay:.1f} s with {sig.name}: jobs {len(snap)}, ok={ok}", flush=True)
+        what = "finished" if finished else f"killed after {delay:.1f} s with {sig.name}"
+        print(f"{name} invocation {k} {what}: jobs {len(snap)}, ok={ok}", flush=True)
     if cmd.clean_start:
         shutil.rmtree(out, ignore_errors=True)
-    proc = start(cmd, out, 0, resume=bool(cmd.resume))
+    proc = start(cmd, out, 0, resume=out.exists())
     _, err = proc.communicate()
     result["final_exit"] = proc.returncode
     missing = [f for f in cmd.finals if not (out / f).is_file()]
