@@ -40,7 +40,6 @@ class Command:
     jobs: str | None  # the folder of finished job directories, relative to --out
     finals: tuple[str, ...]  # files the finished command has written, relative to --out
     resume: tuple[str, ...] = ()  # extra arguments of a resuming invocation
-    kill_window_s: tuple[float, float] = (2.0, 30.0)  # delays of the kills after the start
     clean_start: bool = False  # the command starts over in a fresh directory (no resume)
     extra_env: dict = field(default_factory=dict)
 
@@ -50,20 +49,17 @@ COMMANDS = {
         ("build-templates", "--objects", "bottle_blue", "bottle_red"),
         None,
         ("manifest.json", "bottle_blue.npy", "bottle_red.npy"),
-        kill_window_s=(1.5, 12.0),
     ),
     "heatmap": Command(
         ("heatmap", "--step", "0.1", "--restarts", "2", "--workers", "1", "--no-progress"),
         "chunks",
         ("heatmap.json", "heatmap_values.npz", "fig6_heatmap.png"),
         resume=("--resume",),
-        kill_window_s=(2.0, 25.0),
     ),
     "compensate-eval": Command(
         ("compensate-eval", "--trials", "3", "--workers", "1"),
         "trials",
         ("compensation.json", "compensation.png"),
-        kill_window_s=(2.0, 30.0),
     ),
     "study": Command(
         (
@@ -83,13 +79,11 @@ COMMANDS = {
         ),
         "trials",
         (),
-        kill_window_s=(3.0, 60.0),
     ),
     "run-record": Command(
         ("run", "--record", "--max-duration", "4", "--record-fps", "5"),
         None,
         ("summary.json", "trajectory.csv", "view.mp4", "motion_curves.png"),
-        kill_window_s=(2.0, 25.0),
         clean_start=True,
     ),
 }
@@ -165,9 +159,19 @@ def start(cmd: Command, out: Path, seed: int, resume: bool) -> subprocess.Popen:
     if resume:
         argv += list(cmd.resume)
     env = dict(os.environ, **cmd.extra_env)
-    return subprocess.Popen(
-        argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, start_new_session=True
-    )
+    # stderr to a file, not a pipe: a chatty command never blocks on a full pipe while it waits
+    # for its kill.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(stderr_path(out), "wb") as log:
+        return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=log, env=env, start_new_session=True)
+
+
+def stderr_path(out: Path) -> Path:
+    return out.parent / f"{out.name}.stderr.log"
+
+
+def stderr_tail(out: Path, n: int) -> str:
+    return stderr_path(out).read_bytes()[-n:].decode(errors="replace")
 
 
 def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root: Path) -> dict:
@@ -181,6 +185,19 @@ def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root
     # Invocations until ``kills`` of them were killed: one that ends before its kill has finished
     # the command; once its outputs are checked the folder is cleared and a new cycle begins, so
     # every kill lands in real work (the cap bounds a command too quick for its kill window).
+    # The kills land anywhere in the command's own run: their delays are drawn from 5-95 % of the
+    # time a clean run takes on this machine (timed once, its outputs checked like any other).
+    t0 = time.perf_counter()
+    first = start(cmd, out, 0, resume=False)
+    first.wait()
+    duration_s = time.perf_counter() - t0
+    result["clean_run_s"] = round(duration_s, 2)
+    bad = [f for f in cmd.finals if not (out / f).is_file()]
+    if first.returncode not in (0, 3) or bad:
+        result["problems"].append(
+            f"clean run: exit {first.returncode}, missing {bad}, stderr {stderr_tail(out, 300)}"
+        )
+    shutil.rmtree(out, ignore_errors=True)
     k = -1
     while result["kills"] < kills and result["invocations"] < MAX_INVOCATIONS_PER_KILL * kills:
         k += 1
@@ -188,7 +205,7 @@ def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root
         if cmd.clean_start:
             shutil.rmtree(out, ignore_errors=True)
         proc = start(cmd, out, 0, resume=out.exists())
-        delay = float(rng.uniform(*cmd.kill_window_s))
+        delay = float(rng.uniform(0.05, 0.95)) * duration_s
         sig = signal.SIGKILL if rng.random() < 0.5 else signal.SIGINT
         finished = False
         try:
@@ -204,7 +221,6 @@ def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root
                 proc.wait()
                 result["problems"].append(f"kill {k}: did not stop within 60 s of SIGINT")
             result["kills"] += 1
-        proc.stderr.close()
         ok = True
         for f in visible_files(out):
             why = check_file(f)
@@ -235,7 +251,7 @@ def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root
     if cmd.clean_start:
         shutil.rmtree(out, ignore_errors=True)
     proc = start(cmd, out, 0, resume=out.exists())
-    _, err = proc.communicate()
+    proc.wait()
     result["final_exit"] = proc.returncode
     missing = [f for f in cmd.finals if not (out / f).is_file()]
     bad = [f"{f.relative_to(out)}: {why}" for f in visible_files(out) if (why := check_file(f))]
@@ -246,7 +262,7 @@ def exercise(name: str, cmd: Command, kills: int, rng: np.random.Generator, root
     if not result["final_ok"]:
         result["problems"].append(
             f"final run: exit {proc.returncode}, missing {missing}, bad {bad}, rewritten {rewritten}, "
-            f"stderr {err.decode(errors='replace')[-500:]}"
+            f"stderr {stderr_tail(out, 500)}"
         )
     result["lost"] += len(rewritten)
     return result
