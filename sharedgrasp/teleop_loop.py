@@ -113,7 +113,6 @@ class TeleopLoop:
         self.guard = guard
         self.branch = branch
         self._box_placer = box_placer
-        self._T_ee_carried: np.ndarray | None = None  # the carried object's pose in the end-effector frame
         self.controller = SharedController(
             policy, targets, controller_config, motion=motion,
             placer=self._release_pose if box_placer is not None else None,
@@ -246,7 +245,7 @@ class TeleopLoop:
             self._end_switch()
             return None
         if self._switch is None:
-            trajectory = self.branch.update(t_s, self.q_cmd_rad, T_ik, held=self._held_obstacle(out))
+            trajectory = self.branch.update(t_s, self.q_cmd_rad, T_ik)
             if trajectory is None:
                 return None
             self._switch = (trajectory, t_s)
@@ -275,11 +274,8 @@ class TeleopLoop:
             held = self._held_in_hand()
             if held is not None:
                 obstacle, T_ee_object = held
-                world.carry(
-                    dataclasses.replace(obstacle, T_base_obstacle=self.arm.fk(self.q_cmd_rad) @ T_ee_object),
-                    self.q_cmd_rad,
-                )
-                self._T_ee_carried = T_ee_object
+                T_base_object = self.arm.fk(self.q_cmd_rad) @ T_ee_object
+                world.carry(dataclasses.replace(obstacle, T_base_obstacle=T_base_object), self.q_cmd_rad)
 
     def _put_down(self) -> None:
         """The carried object let go (over the box, or dropped): out of the collision world, as
@@ -287,7 +283,6 @@ class TeleopLoop:
         let go, the next lowering's guard held the hand off that model in the tight box, and the
         open fingers, still around the object just let go, started inside it: two of the default
         study's SC trials failed that way; see docs/assistance.md.)"""
-        self._T_ee_carried = None
         self.motion.world.put_down()
 
     def _held_in_hand(self) -> tuple[Obstacle, np.ndarray] | None:
@@ -299,8 +294,9 @@ class TeleopLoop:
         obstacle = self.motion.world.obstacles.get(selected.obstacle)
         if obstacle is None:
             return None
-        if self.motion.world.carried == selected.obstacle and self._T_ee_carried is not None:
-            return obstacle, self._T_ee_carried
+        world = self.motion.world
+        if world.carried == selected.obstacle:  # where the world carries it, in the hand's frame
+            return obstacle, np.linalg.inv(self.arm.fk(self.q_cmd_rad)) @ world.carried_pose(self.q_cmd_rad)
         return obstacle, np.linalg.inv(T_grasp) @ obstacle.T_base_obstacle
 
     def _release_pose(self, T_base_ee: np.ndarray) -> np.ndarray | None:
@@ -313,12 +309,3 @@ class TeleopLoop:
         return self._box_placer.release_pose(
             T_base_ee, T_ee_object, geometry.radius, 2.0 * geometry.halfLength
         )
-
-    def _held_obstacle(self, out: ControlOutput) -> Obstacle | None:
-        """The object in the gripper, as an obstacle where it is now (carried at the grasp it
-        was taken with), or None."""
-        held = self._held_in_hand() if out.state.value == "post_grasping" else None
-        if held is None or self.motion.world.carried == held[0].name:  # the world carries it
-            return None
-        obstacle, T_ee_object = held
-        return dataclasses.replace(obstacle, T_base_obstacle=self.arm.fk(self.q_cmd_rad) @ T_ee_object)

@@ -200,6 +200,7 @@ def test_contact_spikes_fling_objects_at_the_configured_rate_and_speed():
         spikes = ContactSpikes(scene, config, seed=3)
         import pybullet as p
 
+        checked = 0  # steps with exactly one spike, whose added speed is checked
         for k in range(1000):  # 10 s of 10 ms steps, the objects at rest before each kick
             t = k * 0.01
             for obj in scene.objects.values():
@@ -207,10 +208,12 @@ def test_contact_spikes_fling_objects_at_the_configured_rate_and_speed():
             n_before = len(spikes.spikes)
             spikes.before_step(t, 0.01)
             if len(spikes.spikes) == n_before + 1:  # one spike in this step
+                checked += 1
                 body = scene.objects[spikes.spikes[-1][1]].body_id
                 v = np.asarray(p.getBaseVelocity(body, physicsClientId=scene.client)[0])
                 assert np.linalg.norm(v) == pytest.approx(0.2, rel=1e-6) and v[2] >= 0.0
         n = len(spikes.spikes)
+        assert checked >= 8  # the speed check ran (rarely do two spikes share a 10 ms step)
         assert 8 <= n <= 35  # Poisson(20): outside [8, 35] has probability below 1e-3
         assert {o for _, o in spikes.spikes} == set(scene.objects)  # every object is hit sometime
         again = ContactSpikes(scene, config, seed=3)

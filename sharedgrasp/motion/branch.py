@@ -33,7 +33,6 @@ from sharedgrasp.geometry import rotation_angle
 from sharedgrasp.kinematics.chain import ArmChain
 from sharedgrasp.motion.planner import JointPlanner
 from sharedgrasp.motion.trajectory import JointTrajectory
-from sharedgrasp.motion.world import Obstacle
 
 log = logging.getLogger(__name__)
 
@@ -142,13 +141,11 @@ class BranchSwitch:
         )
         return still and e_now > (1.0 - o.progress) * e_then
 
-    def update(
-        self, t_s: float, q_cmd: np.ndarray, T_base_cmd: np.ndarray, *, held: Obstacle | None = None
-    ) -> JointTrajectory | None:
+    def update(self, t_s: float, q_cmd: np.ndarray, T_base_cmd: np.ndarray) -> JointTrajectory | None:
         """The switching motion to start now from ``q_cmd`` (7,) [rad], or None.
 
-        ``T_base_cmd`` is the command the per-tick IK is given; ``held`` is the obstacle the
-        gripper holds, where it is now (it moves with the hand during the motion).
+        ``T_base_cmd`` is the command the per-tick IK is given. An object in the gripper is
+        checked as the world carries it (:meth:`CollisionWorld.carry`).
         """
         e = self.error(self.planner.pose(q_cmd), T_base_cmd)
         if e <= 1.0:
@@ -160,7 +157,7 @@ class BranchSwitch:
         if t_s < self._next_query_s or not self._stuck(t_s):
             return None
         t0 = time.perf_counter()
-        trajectory, record = self._query(t_s, q_cmd, T_base_cmd, held)
+        trajectory, record = self._query(t_s, q_cmd, T_base_cmd)
         record = BranchRecord(**{**record.__dict__, "query_ms": round(1e3 * (time.perf_counter() - t0), 2)})
         self.records.append(record)
         if trajectory is None:
@@ -180,42 +177,30 @@ class BranchSwitch:
         r = self.chain.ik(np.repeat(T_base_cmd[None], n + 1, axis=0), starts, restarts=0, max_iters=200)
         return r.q[r.success]
 
-    def _query(self, t_s, q_cmd, T_base_cmd, held):
+    def _query(self, t_s, q_cmd, T_base_cmd):
         Q = self._solutions(q_cmd, T_base_cmd)
         if not len(Q):
             return None, BranchRecord(t_s, "unreachable")
-        if held is not None:
-            before = self.world.obstacles.get(held.name)
-            self.world.replace_obstacle(held)
-            self.world.attach(held.name, q_cmd)
-        try:
-            change = np.abs(Q - q_cmd).max(axis=1)
-            far = [i for i in np.argsort(change) if change[i] >= self.options.min_switch_rad]
-            if len(far) < len(change):
-                # The current branch has the command: the per-tick IK is only slow to get there.
-                return None, BranchRecord(t_s, "same branch", float(change.min()))
-            free = [i for i in far if not self.world.in_collision(Q[i])]
-            if not free:
-                return None, BranchRecord(t_s, "no collision-free solution", float(change[far[0]]))
-            # A straight joint line only, to one of the nearest solutions: a bounded query inside
-            # the control tick and a short, predictable motion (RRT-Connect's paths round the
-            # obstacles took up to 6 s, and a query up to 1.5 s, in runs).
-            reasons = []
-            for i in free[: self.options.attempts]:
-                planned = self.planner.plan(q_cmd, Q[i], straight_only=True)
-                if planned.ok and planned.trajectory.duration_s <= self.options.max_duration_s:
-                    return planned.trajectory, BranchRecord(
-                        t_s, "switched", float(change[i]), planned.trajectory.duration_s, detail=planned.method
-                    )  # fmt: skip
-                reasons.append(planned.reason or f"{planned.trajectory.duration_s:.1f} s")
-            return None, BranchRecord(t_s, "no motion", float(change[free[0]]), detail="; ".join(reasons))
-        finally:
-            if held is not None:
-                self.world.detach_all()
-                if before is not None:
-                    self.world.replace_obstacle(before)
-                else:
-                    self.world.remove_obstacle(held.name)
+        change = np.abs(Q - q_cmd).max(axis=1)
+        far = [i for i in np.argsort(change) if change[i] >= self.options.min_switch_rad]
+        if len(far) < len(change):
+            # The current branch has the command: the per-tick IK is only slow to get there.
+            return None, BranchRecord(t_s, "same branch", float(change.min()))
+        free = [i for i in far if not self.world.in_collision(Q[i])]
+        if not free:
+            return None, BranchRecord(t_s, "no collision-free solution", float(change[far[0]]))
+        # A straight joint line only, to one of the nearest solutions: a bounded query inside
+        # the control tick and a short, predictable motion (RRT-Connect's paths round the
+        # obstacles took up to 6 s, and a query up to 1.5 s, in runs).
+        reasons = []
+        for i in free[: self.options.attempts]:
+            planned = self.planner.plan(q_cmd, Q[i], straight_only=True)
+            if planned.ok and planned.trajectory.duration_s <= self.options.max_duration_s:
+                return planned.trajectory, BranchRecord(
+                    t_s, "switched", float(change[i]), planned.trajectory.duration_s, detail=planned.method
+                )  # fmt: skip
+            reasons.append(planned.reason or f"{planned.trajectory.duration_s:.1f} s")
+        return None, BranchRecord(t_s, "no motion", float(change[free[0]]), detail="; ".join(reasons))
 
     def summary(self) -> dict:
         """Counts per outcome and the switching motions' durations, for ``summary.json``."""

@@ -211,10 +211,7 @@ class CollisionWorld:
         it then moves with the last arm joint and is checked against every other obstacle."""
         if name not in self.obstacles:
             raise InputError(f"no obstacle {name!r} to attach; the world has {sorted(self.obstacles)}")
-        q = self.arm.check_q(q)
-        pin.forwardKinematics(self.model, self.data, q)
-        oMi = self.data.oMi[self.model.getJointId(ARM_JOINTS[-1])].homogeneous
-        self._attached[name] = np.linalg.inv(oMi) @ self.obstacles[name].T_base_obstacle
+        self._attached[name] = np.linalg.inv(self._last_joint_pose(q)) @ self.obstacles[name].T_base_obstacle
         self.set_obstacles(list(self.obstacles.values()))
 
     def detach_all(self) -> None:
@@ -245,10 +242,13 @@ class CollisionWorld:
         """The carried obstacle's pose (4, 4) in the base frame at configuration ``q`` (7,)."""
         if self._carried is None:
             raise InputError("the hand carries nothing")
-        q = self.arm.check_q(q)
-        pin.forwardKinematics(self.model, self.data, q)
-        oMi = self.data.oMi[self.model.getJointId(ARM_JOINTS[-1])].homogeneous
-        return oMi @ self._attached[self._carried]
+        return self._last_joint_pose(q) @ self._attached[self._carried]
+
+    def _last_joint_pose(self, q: np.ndarray) -> np.ndarray:
+        """The last arm joint's frame (4, 4) in the base frame at ``q`` (7,), which carries
+        attached obstacles."""
+        pin.forwardKinematics(self.model, self.data, self.arm.check_q(q))
+        return self.data.oMi[self.model.getJointId(ARM_JOINTS[-1])].homogeneous
 
     def put_down(self) -> None:
         """The hand lets go of what it carries: it leaves the world (where it lands is not known)."""
