@@ -345,6 +345,10 @@ def test_button_parameters_are_validated():
         from_dict(OperatorParams, {"max_grasp_requests": 0})
     with pytest.raises(ConfigError, match="click_hold_s"):
         from_dict(OperatorParams, {"click_hold_s": -0.1})
+    with pytest.raises(ConfigError, match=r"release_seen_opening_m must be in \(0, 0.05\) m"):
+        from_dict(OperatorParams, {"release_seen_opening_m": 0.0})
+    with pytest.raises(ConfigError, match="max_release_clicks must be >= 0"):
+        from_dict(OperatorParams, {"max_release_clicks": -1})
 
 
 def test_a_trigger_click_is_press_hold_release_and_unbegun_presses_can_be_cancelled():

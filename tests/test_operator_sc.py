@@ -73,12 +73,17 @@ class Plant:
         self.transitions: list[tuple[float, str, str, str]] = []
         self.on_tick = None  # optional hook(plant, t) before each update
         self.tracking_lost = False  # forced loss of tracking (set by a hook)
+        self.trigger_lost = False  # the trigger never reaches the controller (set by a hook)
 
     def observe(self, t_s: float) -> np.ndarray:
         return self.T_ee
 
     def view(self, t_s: float) -> ControlView:
         return ControlView.of(self.controller)
+
+    def opening_m(self, t_s: float) -> float:
+        """The finger gap: shut on a 6.5 cm bottle while told to close, else fully open."""
+        return 0.065 if self.t_close is not None else 0.09
 
     def step(self, t_s: float, sample) -> None:
         if self.on_tick is not None:
@@ -93,7 +98,7 @@ class Plant:
                 t_s,
                 self.T_hand,
                 tracking_ok=tracking_ok,
-                trigger=sample.trigger > 0.5,
+                trigger=sample.trigger > 0.5 and not self.trigger_lost,
                 select=sample.select,
                 abort=sample.grip_button,
             ),
@@ -151,6 +156,7 @@ def run(
     params=None,
     on_tick=None,
     observe_control=None,
+    see_gripper=False,
     t_end=60.0,
 ) -> Run:
     mapper = MotionMapper.from_config(MappingConfig())
@@ -169,6 +175,7 @@ def run(
         params=params,
         seed=seed,
         observe_control=observe_control or (plant.view if view else None),
+        observe_gripper=plant.opening_m if see_gripper else None,
     )
     hand = []
     for k in range(int(t_end * RATE_HZ)):
@@ -377,6 +384,39 @@ def test_a_click_lost_while_tracking_is_lost_is_repeated():
     grasp_start = next(tr for tr in r.plant.transitions if tr[2] == "grasping")
     assert grasp_start[3] == "trigger pressed" and grasp_start[0] > lost[1]
     assert r.op.done and r.plant.controller.completed == ["bottle"]
+
+
+def release_click_s(r: Run) -> float:
+    (click,) = [e for e in r.events("trigger") if e.detail == "open (click)"]
+    return click.t_s
+
+
+@pytest.mark.parametrize("max_clicks", [3, 0])
+def test_a_release_click_lost_is_clicked_again_when_the_fingers_stay_shut(max_clicks):
+    """The click to let go of the robot's grasp never reaches the controller (as in a device
+    stall): the operator sees the fingers still shut on the bottle at
+    the end of the dwell and clicks again; with no retries allowed it gives up (the negative
+    control: the robot still holds the bottle)."""
+    target = GraspTarget(1, "bottle", robot_grasp(70.0))
+    clean = run(target, seed=1, see_gripper=True)
+    assert clean.op.done and not clean.events("release_missed")  # a click that acts is not repeated
+    t_click = release_click_s(clean)
+    lost = (t_click - 0.05, t_click + 0.3)
+
+    def lose_trigger(plant, t):
+        plant.trigger_lost = lost[0] <= t < lost[1]
+
+    params = dataclasses.replace(OperatorParams(), max_release_clicks=max_clicks)
+    r = run(target, seed=1, see_gripper=True, on_tick=lose_trigger, params=params)
+    clicks = [e.t_s for e in r.events("trigger") if e.detail == "open (click)"]
+    assert clicks[0] == pytest.approx(t_click)
+    if max_clicks:
+        assert len(r.events("release_missed")) == 1 and len(clicks) == 2 and clicks[1] > lost[1]
+        assert r.op.done and r.plant.controller.completed == ["bottle"]
+    else:
+        assert not r.events("release_missed") and len(clicks) == 1
+        assert [e.detail for e in r.events("gave_up")][-1].endswith("did not open after 1 clicks")
+        assert r.plant.controller.completed == [] and r.plant.t_close is not None
 
 
 def test_control_view_is_validated_and_read_from_the_controller():

@@ -251,6 +251,8 @@ class SimulatedOperator(SharedControlResponse):
         self._n_requests = 0  # trigger clicks in assistance during this pick
         self._assist_declined = False  # aborted the assistance of this pick: pick directly
         self._picks_handed_back = 0  # picks the robot grasped and handed back, this session
+        self._gap_at_click_m: float | None = None  # finger gap seen at the last click to let go
+        self._release_clicks = 0  # clicks to let go of the current goal's object
 
     # --- InputDevice -----------------------------------------------------------------------
 
@@ -370,6 +372,7 @@ class SimulatedOperator(SharedControlResponse):
 
     def _start_goal(self, t: float) -> None:
         self._goal_override = None
+        self._gap_at_click_m, self._release_clicks = None, 0
         self._place_step = None
         self._reaims, self._reaim_over = 0, None
         if self._goal_i >= len(self.goals):
@@ -426,6 +429,8 @@ class SimulatedOperator(SharedControlResponse):
             self._release_when_still(t, goal)
             return
         elif self._phase == "dwell":
+            if self._release_again(t, goal):
+                return
             if self._place_step == "released":
                 self._retreat(t, goal)
                 return
@@ -662,6 +667,29 @@ class SimulatedOperator(SharedControlResponse):
         self._start_goal(t_release + self.params.trigger_ramp_s)
         return True
 
+    def _release_again(self, t: float, goal: Goal) -> bool:
+        """After a click to let go of what the robot holds: if the fingers are seen not to have
+        moved apart by ``release_seen_opening_m``, the click was lost; click again, at most
+        ``max_release_clicks`` times. The robot placing the object itself (placing assistance)
+        opens the fingers only at the end of its lowering: seen in control, it is left to it."""
+        if goal.gripper != "open" or self._gap_at_click_m is None or self._observe_gripper is None:
+            return False
+        if self._observe_control is not None and self._seen_control(t).robot_in_control:
+            return False
+        opened_m = float(self._observe_gripper(t)) - self._gap_at_click_m
+        if opened_m >= self.params.release_seen_opening_m:
+            return False
+        if self._release_clicks >= self.params.max_release_clicks:
+            self._log(
+                t, "gave_up", f"{goal.label}: the gripper did not open after {self._release_clicks} clicks"
+            )
+            return False
+        self._log(
+            t, "release_missed", f"{goal.label}: the fingers opened {1e3 * opened_m:.1f} mm; click again"
+        )
+        self._act(t, goal)
+        return True
+
     def _judge_errors(self, t: float, goal: Goal, T_seen: np.ndarray, e_pos, e_rot) -> tuple[bool, bool]:
         """Whether the position and the orientation are good enough: within the goal's
         tolerance, or accepted after ``unfollowed_corrections`` corrections that the
@@ -733,6 +761,9 @@ class SimulatedOperator(SharedControlResponse):
             t_press = t + self._uniform(self.params.confirm_press_s)
             t_end = self.trigger.click(t_press)
             self._log(t_press, "trigger", "open (click)")
+            if self._observe_gripper is not None:
+                self._gap_at_click_m = float(self._observe_gripper(t))
+                self._release_clicks += 1
         elif target is not None and self.trigger.value(t) != target:
             t_press = t + self._uniform(self.params.confirm_press_s)
             t_end = self.trigger.move_to(t, t_press, target)

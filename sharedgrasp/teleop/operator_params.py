@@ -173,6 +173,16 @@ class OperatorParams:
       at most ``max_regrasps`` = 3 times per grasp (needs ``observe_gripper``; a safeguard,
       assumed). People see a miss in the view and retry; without it an operator who misjudged
       the depth (most often with the monocular view) would carry an empty gripper to the box.
+    - ``release_seen_opening_m``: after clicking to let go of an object the robot holds, the
+      operator looks at the fingers at the end of the release's dwell; if they have not moved
+      apart by 5 mm, the click did not reach the robot (a device stall, a dropped sample) and
+      it clicks again, at most ``max_release_clicks`` = 3 times. 5 mm is a physical bound, not
+      a measured value: the fingers open at 2 x 5 cm/s (the robot description's finger
+      velocity), so a release that acted has opened them by at least that much within the
+      0.5 s dwell unless the object was within 5 mm of the full 9 cm opening; pad contact noise
+      is under a millimetre. People see the gripper still shut on the object and click again;
+      without it, a lost click made the operator count the pick as done while the robot still
+      held the object.
 
     Adaptation to assistance
     - ``assistance_adaptation_picks``: 0 (off, the default: the operator plans every reach as in
@@ -253,6 +263,8 @@ class OperatorParams:
     max_grasp_requests: int = 3
     missed_grasp_gap_m: float = 0.01
     max_regrasps: int = 3
+    release_seen_opening_m: float = 0.005
+    max_release_clicks: int = 3
     release_gap_m: float = 0.005
     max_place_reaims: int = 2
     assistance_adaptation_picks: int = 0
@@ -298,6 +310,12 @@ class OperatorParams:
             raise ConfigError(f"release_gap_m must be in (0, 0.05] m, got {self.release_gap_m}")
         if self.max_regrasps < 0:
             raise ConfigError(f"max_regrasps must be >= 0, got {self.max_regrasps}")
+        if not 0.0 < self.release_seen_opening_m < 0.05:
+            raise ConfigError(
+                f"release_seen_opening_m must be in (0, 0.05) m, got {self.release_seen_opening_m}"
+            )
+        if self.max_release_clicks < 0:
+            raise ConfigError(f"max_release_clicks must be >= 0, got {self.max_release_clicks}")
         if self.max_grasp_requests < 1:
             raise ConfigError(f"max_grasp_requests must be >= 1, got {self.max_grasp_requests}")
         if not 0.0 <= self.reacquire_offset_probability <= 1.0:
