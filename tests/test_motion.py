@@ -207,6 +207,8 @@ def test_planner_goes_straight_when_clear_and_round_an_obstacle_otherwise(arm):
     samples = planned.trajectory.sample(0.01)
     assert not any(world.in_collision(q) for q in samples)
     assert planned.min_clearance_m >= world.clearance_m - 1e-9
+    assert planned.start_clearance_m == pytest.approx(world.proximity(q_a).distance_m)
+    assert planned.min_clearance_m <= planned.start_clearance_m
     assert np.all(np.abs(np.diff(samples, axis=0)) <= planner.velocity_limit * 0.01 + 1e-9)
     again = JointPlanner(world, seed=1).plan(q_a, q_b)
     np.testing.assert_array_equal(again.trajectory.waypoints, planned.trajectory.waypoints)

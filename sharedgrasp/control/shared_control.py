@@ -157,6 +157,7 @@ class Takeover:
     reason: str = ""
     min_clearance_m: float = math.nan
     motion_s: float = math.nan  # duration of the planned joint motion [s]
+    start_clearance_m: float = math.nan  # the clearance where the motion starts [m]
 
 
 @dataclass
@@ -416,6 +417,7 @@ class SharedController:
             record = Takeover(
                 t_s, name, i, planned.method, 1e3 * planned.planning_s, planned.ok, planned.reason,
                 planned.min_clearance_m, planned.trajectory.duration_s if planned.ok else math.nan,
+                planned.start_clearance_m,
             )  # fmt: skip
             self.takeovers.append(record)
             if planned.ok:

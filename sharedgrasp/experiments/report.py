@@ -163,10 +163,31 @@ def _hand_back_kind(reason: str) -> str:
     return "other"
 
 
-def robot_motion(trials: list[TrialResult]) -> dict:
+def came_closer_than_start(takeover: dict, clearance_m: float) -> bool:
+    """Whether a planned motion came nearer to something than ``clearance_m`` [m] and than it
+    started: the robot's own doing, not the operator's (a motion starting inside the clearance,
+    where the operator left the arm, cannot keep more than it starts with). Summaries written
+    before the start's clearance was recorded count a motion as starting clear."""
+    d_min, d_start = takeover.get("min_clearance_m"), takeover.get("start_clearance_m")
+    if d_min is None or not np.isfinite(d_min):
+        return False
+    start = d_start if d_start is not None and np.isfinite(d_start) else np.inf
+    return d_min < min(clearance_m, start) - CLEARANCE_SLACK_M
+
+
+CLEARANCE_SLACK_M = 1e-4  # sampling and rounding: 0.1 mm
+
+
+def robot_motion(trials: list[TrialResult], clearance_m: float | None = None) -> dict:
     """What the robot did on its own in these trials, from the run summaries: takeovers (planning
-    method, time, motion duration, clearance), hand-backs by cause, objects moved by automatic
-    motion or by the operator, fresh looks at moved objects, the collision guard, tracking error."""
+    method, time, motion duration, clearance, motions that came closer to something than
+    ``clearance_m`` [m] and than they started), hand-backs by cause, objects moved by automatic
+    motion or by the operator, fresh looks at moved objects, the collision guard, tracking error.
+    ``clearance_m`` defaults to the planner's (``PlannerConfig.clearance_m``)."""
+    if clearance_m is None:
+        from sharedgrasp.planning import PlannerConfig
+
+        clearance_m = PlannerConfig().clearance_m
     takeovers = [t for tr in trials for t in tr.summary.get("takeovers", [])]
     planned = [t for t in takeovers if t["method"] != "interpolated"]
     ok = [t for t in planned if t["ok"]]
@@ -200,6 +221,7 @@ def robot_motion(trials: list[TrialResult]) -> dict:
         "planned_within_500ms": (sum(v <= 500 for v in plan_ms) / len(plan_ms)) if plan_ms else None,
         "motion_s_median": q([t["motion_s"] for t in ok if t.get("motion_s") is not None], 50),
         "min_clearance_m": min(clearance) if clearance else None,
+        "closer_than_start": sum(came_closer_than_start(t, clearance_m) for t in ok),
         "hand_backs": dict(hand_backs),
         "objects_moved_by_robot": sum(d["by"] == "robot" for d in disturbances),
         "objects_moved_by_operator": sum(d["by"] == "operator" for d in disturbances),
@@ -447,7 +469,7 @@ def _robot_motion_lines(summary: dict) -> list[str]:
         "or 5 degrees by anything but the grasp carrying them, by whoever had authority):",
         "",
         "| condition | takeovers solved | straight / RRT-Connect | planning median / p99 [ms] "
-        "| motion median [s] | min clearance [cm] | hand-backs | moved by robot / operator "
+        "| motion median [s] | min clearance [cm] (motions nearer than 1 cm and than their start) | hand-backs | moved by robot / operator "
         "| fresh looks (regrasped) | guard: ticks changed | let go over the box, not placed "
         "| grasps ended by a fall |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -455,6 +477,7 @@ def _robot_motion_lines(summary: dict) -> list[str]:
     for c, r in summary.get("robot_motion", {}).items():
         hb = ", ".join(f"{k} {v}" for k, v in sorted(r["hand_backs"].items())) or "none"
         clearance = "-" if r["min_clearance_m"] is None else f"{100 * r['min_clearance_m']:.1f}"
+        clearance += f" ({r.get('closer_than_start', '-')})"
         lines.append(
             f"| {c.upper()} | {r['takeovers_solved']} / {r['takeovers']} | {r['straight']} / {r['rrt_connect']} "
             f"| {_fmt(r['planning_ms_median'], 0)} / {_fmt(r['planning_ms_p99'], 0)} | {_fmt(r['motion_s_median'])} "

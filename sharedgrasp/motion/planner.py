@@ -81,7 +81,11 @@ class PlannedMotion:
     method : "straight" or "rrt_connect" (or "" when no path was found).
     planning_s : wall time of the query [s].
     min_clearance_m : the smallest distance to any enabled obstacle along the timed motion,
-        sampled every 10 ms [m] (nan without a trajectory).
+        sampled every 50 ms [m] (nan without a trajectory).
+    start_clearance_m : the same distance at the start [m] (nan without a trajectory). A motion
+        that starts inside the clearance (the operator left the arm there) has a
+        ``min_clearance_m`` no larger than this; it came closer to something only when
+        ``min_clearance_m`` is below both this and the clearance.
     """
 
     trajectory: JointTrajectory | None
@@ -89,6 +93,7 @@ class PlannedMotion:
     planning_s: float
     reason: str = ""
     min_clearance_m: float = float("nan")
+    start_clearance_m: float = float("nan")
 
     @property
     def ok(self) -> bool:
@@ -209,10 +214,16 @@ class JointPlanner:
         # target is measured on the configurations the robot is actually sent.
         self.world.disable(target)
         try:
-            clearance = min(self.world.proximity(q).distance_m for q in trajectory.sample(0.05))
+            clearance_m = [self.world.proximity(q).distance_m for q in trajectory.sample(0.05)]
         finally:
             self.world.enable_all()
-        return PlannedMotion(trajectory, method, time.perf_counter() - t0, min_clearance_m=clearance)
+        return PlannedMotion(
+            trajectory,
+            method,
+            time.perf_counter() - t0,
+            min_clearance_m=min(clearance_m),
+            start_clearance_m=clearance_m[0],
+        )
 
     def _rrt_connect(self, q_start: np.ndarray, q_goal: np.ndarray, valid) -> np.ndarray | None:
         from ompl import base as ob
