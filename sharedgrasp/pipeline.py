@@ -42,6 +42,7 @@ from sharedgrasp.sim.contact_spikes import ContactSpikes
 from sharedgrasp.sim.scene import Scene
 from sharedgrasp.sim.world import World, WorldConfig
 from sharedgrasp.sim.xtion import Xtion, XtionConfig
+from sharedgrasp.sim.zed import ZedConfig, ZedDepth, ZedMini
 from sharedgrasp.tasks import (
     DROP_CLEARANCE_M,
     DROP_SPOTS_M,
@@ -243,6 +244,7 @@ class Session:
             self.scene, self.arm, self.loop, self.tasks, plan=self.plan, planner=self._planner,
             xtion=self._xtion, plan_context=self._plan_context, on_failed_pick=self._pick_failed,
             head_moves=self.head is not None,
+            box_camera=self._box_camera() if self.plan is not None else None,
         )  # fmt: skip
         if device is not None and not isinstance(device, InputDevice):
             device = device(self)
@@ -341,6 +343,12 @@ class Session:
         )
         log.info("perception and grasp selection: %s ms", {k: round(v) for k, v in plan.time_ms.items()})
         return plan
+
+    def _box_camera(self) -> ZedDepth:
+        """The head's stereo depth for the looks into the box: the ZED Mini's left camera at WVGA
+        (the SDK computes depth at the capture resolution; WVGA renders in a quarter of HD720's
+        time and its 5.6 mm depth error at 0.7 m is under the 1.5 cm columns it feeds)."""
+        return ZedDepth(ZedMini.on_robot(self.robot, ZedConfig(mode="WVGA")), seed=self.seed)
 
     def _fixture_obstacles(self) -> tuple[Obstacle, ...]:
         """The table and the box (floor and four walls) as collision obstacles, from the scene

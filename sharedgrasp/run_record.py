@@ -206,6 +206,7 @@ class RunRecord:
                 },
             },
             "reperceptions": list(monitor.reperceptions),
+            "box_looks": list(monitor.box_looks),
             "authority_trace": {  # alpha at 10 Hz (nan: tracking lost in assistance)
                 "t_s": [round(float(v), 3) for v in traj.column("t_s")[::10]],
                 "alpha": [

@@ -2,7 +2,9 @@
 system's scene monitoring and for the experimenter).
 
 Every 0.1 s: a selected target knocked over or pushed aside before the robot held it is looked
-at again (a fresh Xtion frame, compensation and grasp selection); in experiment 1 a bottle that
+at again (a fresh Xtion frame, compensation and grasp selection); after a placement, once the
+hand has left the box, the box's inside is looked at and what stands in it goes into the
+robot's collision world (:mod:`sharedgrasp.box_contents`); in experiment 1 a bottle that
 fell ends its pick as failed and the experimenter stands it back up once the arm is still and
 clear; objects that moved without being handled are reported as disturbances. Every tick: an
 object at rest in the box with the gripper open is placed (and, in experiment 1, put back for
@@ -17,6 +19,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from sharedgrasp.box_contents import HAND_CLEAR_M, IN_BOX, BoxInside, perceive_box_contents
+from sharedgrasp.errors import PerceptionError, SimulationError
 from sharedgrasp.kinematics.model import ArmModel
 from sharedgrasp.measures import DisturbanceMonitor
 from sharedgrasp.messages import ControlOutput, GraspTarget
@@ -65,6 +69,10 @@ class SceneMonitor:
         arguments the plan was made with (under assistance).
     on_failed_pick : callable, optional
         ``(t_s)``: told when a pick failed by a fall (the simulated operator goes home).
+    box_camera : ZedDepth, optional
+        The head's stereo depth that looks into the box after each placement (under assistance);
+        the Xtion cannot: the tops of the objects in the box lie outside its image at the head's
+        angle for the table.
     head_moves : bool
         The head follows the operator's headset: a fresh look at a moved object waits until the
         object is in the Xtion's image (the look is taken at the head's current pose); False,
@@ -84,9 +92,11 @@ class SceneMonitor:
         plan_context: dict | None = None,
         on_failed_pick: Callable[[float], None] | None = None,
         head_moves: bool = False,
+        box_camera=None,
     ):
         self.scene, self.arm, self.loop, self.tasks, self.plan = scene, arm, loop, tasks, plan
         self._planner, self._xtion, self._plan_context = planner, xtion, plan_context or {}
+        self._box_camera = box_camera
         self.on_failed_pick = on_failed_pick
         self.head_moves = head_moves
         # Which scene object each planned target is: the number shown nearest to where the object
@@ -100,6 +110,7 @@ class SceneMonitor:
                 if number is not None:
                     self.object_of_target[number] = oid
         self.reperceptions: list[dict] = []  # every fresh look at a moved object, for the summary
+        self._box = BoxInside(scene.box.inner_min_m, scene.box.inner_max_m)
         self.reset()
 
     def reset(self) -> None:
@@ -112,6 +123,8 @@ class SceneMonitor:
         self._awaiting_put_back: set[str] = set()  # fallen objects the experimenter will stand up
         self._q_at_last_check = self.loop.q_cmd_rad.copy()  # the arm command at the previous fall check
         self.releases_over_box: list[tuple[float, str]] = []  # (t, object) let go over the box
+        self.box_looks: list[dict] = []  # every look into the box, for the summary
+        self._box_look_due = False  # something was let go over the box since the last look
 
     # -- per tick -----------------------------------------------------------------------------
     def update(self, tick: int, t_s: float, out: ControlOutput) -> None:
@@ -122,6 +135,8 @@ class SceneMonitor:
             self.check_knocked_over(t_s, out)
         if tick % CHECK_EVERY_TICKS == 0:
             self.watch_disturbances(t_s, out)
+        if self._box_look_due and tick % CHECK_EVERY_TICKS == 0:
+            self.look_into_box(t_s, out)
         for object_id in self.newly_placed():
             self.placements.append((t_s, object_id))
             log.info(
@@ -162,6 +177,7 @@ class SceneMonitor:
         released = self.object_in_hand(MAX_HOLD_DISTANCE_M)
         if released is not None and self.scene.box.above_inside(self.scene.object_centroid(released)):
             self.releases_over_box.append((t_s, released))
+            self._box_look_due = True
 
     def fell_out_of_box(self) -> list[dict]:
         """Objects let go over the box and not placed after it (they fell or bounced out)."""
@@ -265,6 +281,61 @@ class SceneMonitor:
         record["wall_ms"] = round(1e3 * (time.perf_counter() - t0), 1)
         self.reperceptions.append(record)
         log.info("%s looked at again in %.0f ms: %s", object_id, record["wall_ms"], record["outcome"])
+
+    # -- the box's contents: looked at after each placement ------------------------------------
+    def look_into_box(self, t_s: float, out: ControlOutput) -> None:
+        """Once the hand is away from the box after a release over it, and the arm hides none of
+        the box's inside from the head camera, a fresh Xtion frame of the box's inside: what stands in it replaces the collision world's
+        ``in_box`` obstacle (:func:`~sharedgrasp.box_contents.perceive_box_contents`). Under
+        assistance only (direct control has no perception). A failed look, or a model a robot link
+        is within ``HAND_CLEAR_M`` of, leaves the world as it was and is tried at the next check."""
+        motion, camera = self.loop.motion, self._box_camera
+        if motion is None or camera is None or self._planner is None:
+            return
+        robot = self.scene.robot
+        if not self._box.hand_away(robot.link_pose(self.arm.ee_frame)[:3, 3]):
+            return
+        if robot.hides(camera.zed.left.current_pose()[:3, 3], self._box.view_points()):
+            return  # the arm is in the way: look once it has moved on
+        t0 = time.perf_counter()
+        record = {"t_s": round(t_s, 3), "cells": 0, "kept": False}
+        try:
+            frame = camera.capture()
+            self_filter = self._planner.compensator.segmenter.self_filter
+            on_robot = (
+                None if self_filter is None else self_filter.mask(frame.points_base, robot.joint_positions())
+            )
+            seen = perceive_box_contents(frame.points_base, self._box, on_robot=on_robot)
+        except (PerceptionError, SimulationError) as e:
+            record["outcome"] = str(e)
+        else:
+            record["cells"] = 0 if seen is None else seen.geometry.num_tris // 12
+            record["kept"] = self._replace_box_contents(seen)
+            record["outcome"] = (
+                "kept" if record["kept"] else f"a robot link within {HAND_CLEAR_M} m of the model"
+            )
+            self._box_look_due = not record["kept"]
+        record["wall_ms"] = round(1e3 * (time.perf_counter() - t0), 1)
+        self.box_looks.append(record)
+        log.info(
+            "the box looked into in %.0f ms: %d columns, %s",
+            record["wall_ms"],
+            record["cells"],
+            record["outcome"],
+        )
+
+    def _replace_box_contents(self, seen) -> bool:
+        """Put ``seen`` (an obstacle or None: an empty box) in place of the world's ``in_box``,
+        unless a robot link at the current command is within ``HAND_CLEAR_M`` of it (then nothing
+        changes)."""
+        world = self.loop.motion.world
+        before = world.obstacles_list()
+        others = [o for o in before if o.name != IN_BOX]
+        world.set_obstacles(others if seen is None else [*others, seen])
+        if seen is None or world.distance_to(IN_BOX)(self.loop.q_cmd_rad) >= HAND_CLEAR_M:
+            return True
+        world.set_obstacles(before)
+        return False
 
     # -- experiment 1: a fallen bottle put back -----------------------------------------------
     def put_back_fallen(self, t_s: float, out: ControlOutput) -> None:

@@ -14,6 +14,7 @@ def _trial(key, takeovers, hand_backs=(), disturbances=(), tracking=None):
         "hand_backs": list(hand_backs),
         "disturbances": list(disturbances),
         "reperceptions": [{"outcome": "grasp selected again"}],
+        "box_looks": [{"kept": True}, {"kept": False}],
         "collision_guard": {"ticks_changed": 3, "failures": 0},
         "tracking_error": tracking or {},
         "branch_switches": {"outcomes": {"switched": 2, "unreachable": 1}},
@@ -59,6 +60,7 @@ def test_robot_motion_counts_takeovers_hand_backs_and_who_moved_what():
     assert r["hand_backs"] == {"operator's abort": 1, "no motion to a pre-grasp": 1}
     assert (r["objects_moved_by_robot"], r["objects_moved_by_operator"]) == (1, 1)
     assert r["reperceptions"] == r["reperceptions_regrasped"] == 2
+    assert r["box_looks_kept"] == 2  # one of each trial's two looks
     assert r["tracking"]["grasping"]["within_1cm_5deg"] == 1.0
     assert r["tracking"]["grasping"]["followed_within_0p3s"] is None  # a summary without the measure
     assert r["tracking"]["initial"]["followed_within_0p3s"] == pytest.approx(0.8)

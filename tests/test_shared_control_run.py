@@ -17,6 +17,22 @@ def sc_run():
     config = from_dict(RunConfig, {"scenario": "multi", "condition": "sc", "max_duration_s": 75.0})
     session = Session(config, seed=0)
     carried = []  # per tick: the controller's state and what the collision world carries
+    looks = []  # per kept look into the box: the model and the tops of the bottles standing in it
+    replace = session.monitor._replace_box_contents
+
+    def look(seen):
+        kept = replace(seen)
+        scene = session.scene
+        tops = [
+            scene.object_pose(oid)[:3, 3] + [0.0, 0.0, scene.objects[oid].model.profile.height_m]
+            for oid in scene.objects
+            if scene.in_box(oid) and scene.object_tilt_deg(oid) < 5.0
+        ]
+        if kept:
+            looks.append((seen, tops))
+        return kept
+
+    session.monitor._replace_box_contents = look
 
     def each_tick(t_s, placed, total):
         carried.append((session.loop.controller.state.value, session.collision_world.carried))
@@ -29,6 +45,7 @@ def sc_run():
             "plan": session.plan,
             "scene": session.scene,
             "carried": carried,
+            "looks": looks,
         }
         truth = {
             oid: session.scene.objects[oid].T_base_object_initial[:3, 3] for oid in session.scene.objects
@@ -72,6 +89,24 @@ def test_the_collision_world_carries_the_grasped_bottle_exactly_while_the_operat
     assert all((s == "post_grasping") == held for (s, _), held in zip(ticks, carrying, strict=True))
     carried_names = {c for _, c in ticks if c is not None}
     assert carried_names == {"object_1", "object_2", "object_3"}  # each bottle, once carried
+
+
+def test_the_robot_looks_into_the_box_and_models_the_placed_bottles_tops(sc_run):
+    """After a placement, once the hand is away and the arm hides nothing of the box, the head's
+    stereo depth models what stands in the box: the model reaches each upright bottle's top
+    (within a centimetre, a cell's noise and quantile), and the world holds it as ``in_box``."""
+    import coal
+
+    result, state, _ = sc_run
+    assert state["looks"] and all(r["kept"] for r in result.summary["box_looks"] if r["outcome"] == "kept")
+    seen, tops = state["looks"][-1]
+    assert seen is not None and tops
+    for top in tops:
+        T = coal.Transform3s()
+        T.setTranslation(top + [0.0, 0.0, 0.03])
+        gap = coal.distance(seen.geometry, coal.Transform3s(), coal.Sphere(0.002), T,
+                            coal.DistanceRequest(), coal.DistanceResult())  # fmt: skip
+        assert 0.03 - 0.002 - 0.012 < gap < 0.03 - 0.002 + 0.01
 
 
 def test_invariants_over_the_whole_run(sc_run):

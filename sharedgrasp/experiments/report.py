@@ -228,6 +228,9 @@ def robot_motion(trials: list[TrialResult], clearance_m: float | None = None) ->
         "fell_out_of_box": sum(len(tr.summary.get("fell_out_of_box", [])) for tr in trials),
         "fallen_grasps": sum(len(tr.summary.get("failed_picks", [])) for tr in trials),
         "reperceptions": sum(len(tr.summary.get("reperceptions", [])) for tr in trials),
+        "box_looks_kept": sum(
+            sum(bool(look.get("kept")) for look in tr.summary.get("box_looks", [])) for tr in trials
+        ),
         "reperceptions_regrasped": sum(
             r["outcome"] == "grasp selected again"
             for tr in trials
@@ -470,9 +473,9 @@ def _robot_motion_lines(summary: dict) -> list[str]:
         "",
         "| condition | takeovers solved | straight / RRT-Connect | planning median / p99 [ms] "
         "| motion median [s] | min clearance [cm] (motions nearer than 1 cm and than their start) | hand-backs | moved by robot / operator "
-        "| fresh looks (regrasped) | guard: ticks changed | let go over the box, not placed "
+        "| fresh looks (regrasped) | box contents modelled | guard: ticks changed | let go over the box, not placed "
         "| grasps ended by a fall |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for c, r in summary.get("robot_motion", {}).items():
         hb = ", ".join(f"{k} {v}" for k, v in sorted(r["hand_backs"].items())) or "none"
@@ -482,7 +485,8 @@ def _robot_motion_lines(summary: dict) -> list[str]:
             f"| {c.upper()} | {r['takeovers_solved']} / {r['takeovers']} | {r['straight']} / {r['rrt_connect']} "
             f"| {_fmt(r['planning_ms_median'], 0)} / {_fmt(r['planning_ms_p99'], 0)} | {_fmt(r['motion_s_median'])} "
             f"| {clearance} | {hb} | {r['objects_moved_by_robot']} / {r['objects_moved_by_operator']} "
-            f"| {r['reperceptions']} ({r['reperceptions_regrasped']}) | {r['guard_ticks_changed']} "
+            f"| {r['reperceptions']} ({r['reperceptions_regrasped']}) | {r.get('box_looks_kept', '-')} "
+            f"| {r['guard_ticks_changed']} "
             f"| {r.get('fell_out_of_box', '-')} | {r.get('fallen_grasps', '-')} |"
         )
     lines += [

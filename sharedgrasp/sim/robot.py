@@ -76,15 +76,18 @@ class Robot:
         )
         self.joints: dict[str, JointInfo] = {}
         self._link_index: dict[str, int] = {ROOT_LINK: -1}
+        parent_of: dict[int, int] = {}
         for j in range(p.getNumJoints(self.body_id, physicsClientId=self.client)):
             info = p.getJointInfo(self.body_id, j, physicsClientId=self.client)
             name, link = info[1].decode(), info[12].decode()
             self.joints[name] = JointInfo(name, j, link, info[8], info[9], info[10], info[11])
             self._link_index[link] = j
+            parent_of[j] = info[16]
         missing = [n for n in (*ARM_JOINTS, *HEAD_JOINTS, *FINGER_JOINTS) if n not in self.joints]
         if missing:
             raise KinematicsError(f"{self.urdf_path}: joints {missing} not found")
         self.arm_joints = [self.joints[n] for n in ARM_JOINTS]
+        self._arm_links = self._descendants(self.arm_joints[0].index, parent_of)
         self.head_joints = [self.joints[n] for n in HEAD_JOINTS]
         self._arm_idx = [j.index for j in self.arm_joints]
         self._head_idx = [j.index for j in self.head_joints]
@@ -97,6 +100,31 @@ class Robot:
         self.gripper = Gripper(self)
         self._hold(self._arm_idx, self.arm_q(), self.arm_joints, ARM_POSITION_GAIN)
         self._hold(self._head_idx, self.head_q(), self.head_joints, HEAD_POSITION_GAIN)
+
+    @staticmethod
+    def _descendants(root: int, parent_of: dict[int, int]) -> frozenset[int]:
+        """The links (pybullet indices) that move with joint ``root``: it and every link below it."""
+        out = {root}
+        for j in sorted(parent_of):  # pybullet numbers a child after its parent
+            if parent_of[j] in out:
+                out.add(j)
+        return frozenset(out)
+
+    def hides(self, p_from_m: np.ndarray, points_m: np.ndarray) -> bool:
+        """Whether a link of the arm (or the gripper) lies on a line of sight from ``p_from_m`` (3,)
+        to any of ``points_m`` (N, 3) [m] (base frame): the robot's own geometry, as a camera on
+        its head would see its arm in the way. Lines start 5 cm out from ``p_from_m``, off the
+        head."""
+        p_from = np.asarray(p_from_m, dtype=float)
+        targets = np.asarray(points_m, dtype=float).reshape(-1, 3)
+        if not (np.isfinite(p_from).all() and p_from.shape == (3,) and np.isfinite(targets).all()):
+            raise InputError(
+                f"lines of sight need a finite (3,) origin and finite (N, 3) points, got {p_from_m!r}"
+            )
+        direction = targets - p_from
+        starts = p_from + 0.05 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+        hits = p.rayTestBatch(starts.tolist(), targets.tolist(), physicsClientId=self.client)
+        return any(h[0] == self.body_id and h[1] in self._arm_links for h in hits)
 
     # -- lookup ---------------------------------------------------------------------------
     def joint_index(self, name: str) -> int:

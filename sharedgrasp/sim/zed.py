@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sharedgrasp.errors import ConfigError
-from sharedgrasp.sim.camera import CameraFrame, PinholeCamera, PinholeIntrinsics, RendererChoice
+from sharedgrasp.sim.camera import CameraFrame, PinholeCamera, PinholeIntrinsics, RendererChoice, deproject
 
 
 @dataclass(frozen=True)
@@ -149,3 +149,57 @@ class ZedMini:
     def capture_left(self, *, segmentation: bool = False) -> CameraFrame:
         """Render the left image only (the monocular LCD view)."""
         return self.left.render(segmentation=segmentation)
+
+
+# The disparity error of the ZED's stereo matching, one standard deviation [px]. Assumed: a
+# quarter pixel is the sub-pixel precision semi-global matchers reach on textured surfaces
+# (Hirschmueller, IEEE TPAMI 30:328, 2008, reports sub-pixel disparities without one figure; not
+# verified). Ortiz, Cabrera & Goncalves (ELCVIA 17:1, 2018) measured the ZED's depth RMS error
+# growing with the square of the distance, as the model below does (their coefficients not
+# verified here).
+DISPARITY_SD_PX = 0.25
+
+
+@dataclass(frozen=True)
+class ZedDepthFrame:
+    """One depth map of the ZED's left camera, as its SDK gives it: ``depth_m`` (H, W) [m] (planar,
+    NaN where there is none), ``points_base`` (N, 3) [m] (base frame, the pixels with a depth)
+    and the left optical frame's pose ``T_base_camera``."""
+
+    depth_m: np.ndarray
+    points_base: np.ndarray
+    T_base_camera: np.ndarray
+
+
+class ZedDepth:
+    """Depth from the ZED Mini's stereo pair: the left camera's depth with the stereo error.
+
+    A pixel's disparity is ``d = f b / z``; an error of ``DISPARITY_SD_PX`` in it moves the depth
+    by ``z^2 sd / (f b)`` (f the focal length [px], b the baseline [m]): 2.8 mm at 0.7 m in HD720.
+    The rendered depth is exact, so the error is drawn per pixel, seeded; pixels outside the ZED's
+    depth range have none."""
+
+    def __init__(self, zed: ZedMini, *, seed: int = 0, disparity_sd_px: float = DISPARITY_SD_PX):
+        if not (np.isfinite(disparity_sd_px) and disparity_sd_px >= 0.0):
+            raise ConfigError(f"disparity_sd_px must be a finite value >= 0, got {disparity_sd_px}")
+        self.zed = zed
+        self.disparity_sd_px = float(disparity_sd_px)
+        self.rng = np.random.default_rng(seed)
+        self._baseline_m = float(
+            np.linalg.norm(zed.left.current_pose()[:3, 3] - zed.right.current_pose()[:3, 3])
+        )
+
+    def depth_sd_m(self, depth_m: np.ndarray) -> np.ndarray:
+        """The depth error's standard deviation [m] at planar depths ``depth_m`` [m]."""
+        f_px = self.zed.intrinsics.fx
+        return np.square(depth_m) * self.disparity_sd_px / (f_px * self._baseline_m)
+
+    def capture(self) -> ZedDepthFrame:
+        frame = self.zed.capture_left()
+        z = frame.depth_m.astype(np.float64)
+        z = z + self.rng.standard_normal(z.shape) * self.depth_sd_m(np.nan_to_num(z))
+        cfg = self.zed.config
+        with np.errstate(invalid="ignore"):
+            z[~((z >= cfg.near_m) & (z <= cfg.far_m))] = np.nan
+        points, _ = deproject(z, frame.intrinsics, frame.T_base_camera)
+        return ZedDepthFrame(z, points, frame.T_base_camera)
