@@ -117,7 +117,9 @@ class Plant:
         self.offset = T_cmd @ np.linalg.inv(T_hand_raw)
 
 
-def run_reach(controller, path, trigger=None, select_at=0, release_at=None):
+def run_reach(controller, path, trigger=None, select_at=0, release_at=None, arm_pose=None):
+    """``arm_pose(out)`` (optional): the measured end-effector pose given the previous output;
+    None reports no pose (the arm assumed to follow)."""
     plant = Plant()
     outs = []
     for k, T_raw in enumerate(path):
@@ -136,7 +138,8 @@ def run_reach(controller, path, trigger=None, select_at=0, release_at=None):
         if not closing:
             plant.gripper_closed_at = None
         fb = RobotFeedback(
-            gripper_closed=plant.gripper_closed_at is not None and t >= plant.gripper_closed_at
+            gripper_closed=plant.gripper_closed_at is not None and t >= plant.gripper_closed_at,
+            T_base_ee=arm_pose(outs[-1]) if arm_pose is not None and outs else None,
         )
         out = controller.update(inp, fb)
         if out.reanchor:
@@ -188,6 +191,51 @@ def test_full_cycle_states_and_no_jumps():
     assert max(dr) < 0.05, max(dr)
     alphas = np.array([o.alpha for o in outs])
     assert np.all((alphas >= 0) & (alphas <= 1))
+
+
+@pytest.mark.parametrize("held_off_m", [0.10, 0.01])
+def test_a_release_with_the_arm_held_off_re_anchors_where_the_arm_is(held_off_m):
+    """The guard holds the arm 10 cm above the operator's command while it carries the object
+    (pressed into the box's contents): let go, the command becomes the arm's pose and the
+    mapping is re-anchored there, so the freed arm does not drop the 10 cm at the IK's speed
+    bound. 1 cm off (a normal release) is the plain let-go."""
+    T_g = grasp_pose()
+    pre = translate_along_approach(T_g, -0.12)[:3, 3]
+    start = pre + np.array([-0.45, -0.05, 0.10])
+    R_hand = Rotation.from_euler("xyz", [0.2, -0.1, 0.3]).as_matrix()
+    path = straight_path(start, pre + [-0.05, 0, 0.0], 0.5, hold_s=6.0, R=R_hand)
+    path += straight_path(path[-1][:3, 3], path[-1][:3, 3] + [-0.2, -0.3, 0.1], 0.3, hold_s=0.5, R=R_hand)
+    n = len(path)
+    trigger = np.zeros(n, bool)
+    trigger[n - 40 : n - 20] = True
+
+    def arm_pose(out):
+        T = out.T_base_ee_cmd.copy()
+        if out.state == ControlState.POST_GRASPING:
+            T[2, 3] += held_off_m
+        return T
+
+    ctl = SharedController(SigmoidSlerpPolicy(), [GraspTarget(1, "bottle", T_g)])
+    outs = run_reach(ctl, path, trigger=trigger, arm_pose=arm_pose)
+    k = next(
+        i
+        for i in range(1, n)
+        if outs[i - 1].state == ControlState.POST_GRASPING and outs[i].state == ControlState.INITIAL
+    )
+    released = outs[k]
+    assert ctl.completed == ["bottle"]
+    texts = [e.text for o in outs for e in o.events if e.kind == "transition" and e.to_state == "initial"]
+    if held_off_m > ControllerConfig().release_reanchor_m:
+        assert released.reanchor and "re-anchored where the arm is" in texts[-1]
+        np.testing.assert_allclose(
+            released.T_base_ee_cmd[:3, 3], outs[k - 1].T_base_ee_cmd[:3, 3] + [0, 0, held_off_m]
+        )
+        # From there the command goes on from the arm's pose, without the drop.
+        step = np.linalg.norm(np.diff([o.T_base_ee_cmd[:3, 3] for o in outs[k : k + 20]], axis=0), axis=1)
+        assert step.max() < 0.012
+    else:
+        assert not released.reanchor and texts[-1] == "trigger released: bottle let go"
+        np.testing.assert_allclose(released.T_base_ee_cmd, outs[k - 1].T_base_ee_cmd, atol=0.012)
 
 
 def test_direct_policy_is_exactly_direct_teleoperation():

@@ -107,6 +107,13 @@ class ControllerConfig:
     # after ``release_timeout_s``.
     release_opening_m: float = 0.015
     release_timeout_s: float = 1.0
+    # Let go with the arm held further than this from the operator's command [m] (the guard keeps
+    # the held object off something the operator pressed it into), the command is re-anchored
+    # where the arm is: otherwise the object's release frees the arm, which drops to the command
+    # at the IK's speed bound, onto what was just let go (measured in a fault run: a 12 cm drop
+    # into the box, the wrist whipped 0.072 rad in one tick). 2 cm: the arm's lag behind a still
+    # hand is under 2 mm; at a normal release it is held off by under 1.5 cm.
+    release_reanchor_m: float = 0.02
 
     def segment_duration_s(self, T_start: np.ndarray, T_goal: np.ndarray) -> float:
         """Duration of an automatic segment between two poses [s] at the configured speeds."""
@@ -124,6 +131,8 @@ class ControllerConfig:
             )
         if self.grasp_radius_m >= self.abort_radius_m:
             raise ConfigError("grasp_radius_m must be smaller than abort_radius_m")
+        if not self.release_reanchor_m > 0:
+            raise ConfigError(f"release_reanchor_m must be positive, got {self.release_reanchor_m}")
 
 
 class JointMotionPlanner(Protocol):
@@ -556,6 +565,18 @@ class SharedController:
                     self._phase = GraspPhase.LOWERING
                     self._segment = self._segment_to(self._last_cmd, T_release, inp.t_s)
                     return self._out(self._last_cmd.copy(), True, 0.0, math.nan)
+            T_arm = fb.T_base_ee
+            held_off_m = (
+                math.inf if T_arm is None else float(np.linalg.norm(T_arm[:3, 3] - inp.T_base_hand[:3, 3]))
+            )
+            if T_arm is not None and held_off_m > self.config.release_reanchor_m:
+                self._emit(
+                    inp.t_s,
+                    f"trigger released: {name} let go with the arm held {100 * held_off_m:.1f} cm off the "
+                    "command; the command re-anchored where the arm is",
+                    ControlState.INITIAL,
+                )
+                return self._let_go(T_arm.copy(), reanchor=True)
             self._emit(inp.t_s, f"trigger released: {name} let go", ControlState.INITIAL)
             return self._let_go(inp.T_base_hand.copy())
         return self._out(inp.T_base_hand.copy(), True, 1.0, self._distance(inp.T_base_hand))
