@@ -8,6 +8,7 @@
 #include "hands.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -381,6 +382,159 @@ bool boxes_overlap(const AlignedBox& a, const Eigen::Vector3d& c, const Eigen::M
     }
   }
   return true;
+}
+
+namespace {
+
+// The occupied cells of a cloud (integer cell indices), grouped by blocks of kBlock^3 cells so
+// that a box visits only the blocks its bounding box meets.
+constexpr int kBlock = 8;
+
+struct CellGrid {
+  double cell_m = 0.0;
+  Eigen::Vector3i key_lo = Eigen::Vector3i::Zero();  // the smallest cell index on each axis
+  Eigen::Vector3i blocks = Eigen::Vector3i::Zero();  // blocks along each axis
+  std::vector<int> start;                            // CSR offsets into keys, per block
+  std::vector<Eigen::Vector3i> keys;                 // occupied cells, block by block
+
+  int block_of(const Eigen::Vector3i& key) const {
+    const Eigen::Vector3i b = (key - key_lo) / kBlock;
+    return (b[0] * blocks[1] + b[1]) * blocks[2] + b[2];
+  }
+};
+
+// floor(x) as an int, clamped far outside any cloud's cells (no overflow for a distant box).
+int cell_index(double x) { return static_cast<int>(std::clamp(std::floor(x), -1e9, 1e9)); }
+
+// Cells as coal's makeOctree fills them: each coordinate cast to float, then octomap's
+// floor(coordinate * (1 / resolution)).
+CellGrid occupied_cells(const ConstPointsMap& points, double cell_m) {
+  CellGrid g;
+  g.cell_m = cell_m;
+  const double factor = 1.0 / cell_m;
+  std::vector<std::array<int, 3>> keys(static_cast<std::size_t>(points.rows()));
+  for (Eigen::Index i = 0; i < points.rows(); ++i)
+    for (int a = 0; a < 3; ++a)
+      keys[i][a] = cell_index(factor * static_cast<double>(static_cast<float>(points(i, a))));
+  std::sort(keys.begin(), keys.end());
+  keys.erase(std::unique(keys.begin(), keys.end()), keys.end());
+  if (keys.empty()) return g;
+  Eigen::Vector3i lo = Eigen::Vector3i::Constant(std::numeric_limits<int>::max());
+  Eigen::Vector3i hi = Eigen::Vector3i::Constant(std::numeric_limits<int>::min());
+  for (const auto& k : keys)
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], k[a]);
+      hi[a] = std::max(hi[a], k[a]);
+    }
+  g.key_lo = lo;
+  g.blocks = (hi - lo) / kBlock + Eigen::Vector3i::Ones();
+  const int n_blocks = g.blocks.prod();
+  g.start.assign(static_cast<std::size_t>(n_blocks) + 1, 0);
+  for (const auto& k : keys) ++g.start[g.block_of({k[0], k[1], k[2]}) + 1];
+  for (int b = 0; b < n_blocks; ++b) g.start[b + 1] += g.start[b];
+  g.keys.resize(keys.size());
+  std::vector<int> fill(g.start.begin(), g.start.end() - 1);
+  for (const auto& k : keys) g.keys[fill[g.block_of({k[0], k[1], k[2]})]++] = {k[0], k[1], k[2]};
+  return g;
+}
+
+// A cell (axis-aligned) against an oriented box (centre c, axes the columns of R, half
+// extents h) on the 15 separating axes, each gap and overlap measured in metres along its unit
+// axis: clear if some axis separates them by more than margin_m, a hit if every axis overlaps
+// by more than margin_m (the penetration depth of two boxes is attained on one of these axes),
+// else undecided. Edge pairs that are parallel give no axis.
+CellVerdict classify_cell(const AlignedBox& a, const Eigen::Vector3d& c, const Eigen::Matrix3d& R,
+                          const Eigen::Matrix3d& absR, const Eigen::Vector3d& h, double margin_m) {
+  const Eigen::Vector3d ha = 0.5 * (a.upper - a.lower);
+  const Eigen::Vector3d t = c - 0.5 * (a.upper + a.lower);
+  double depth = std::numeric_limits<double>::infinity();
+  // false when the axis separates them by more than the margin
+  auto overlaps = [&](double distance, double radius, double length) {
+    if (length < 1e-9) return true;
+    const double overlap = (radius - distance) / length;
+    depth = std::min(depth, overlap);
+    return overlap >= -margin_m;
+  };
+  for (int i = 0; i < 3; ++i)
+    if (!overlaps(std::abs(t[i]), ha[i] + absR.row(i).dot(h), 1.0)) return CellVerdict::kClear;
+  for (int j = 0; j < 3; ++j)
+    if (!overlaps(std::abs(R.col(j).dot(t)), absR.col(j).dot(ha) + h[j], 1.0))
+      return CellVerdict::kClear;
+  for (int i = 0; i < 3; ++i) {
+    const int i1 = (i + 1) % 3, i2 = (i + 2) % 3;
+    for (int j = 0; j < 3; ++j) {
+      const int j1 = (j + 1) % 3, j2 = (j + 2) % 3;
+      const double ra = ha[i1] * absR(i2, j) + ha[i2] * absR(i1, j);
+      const double rb = h[j1] * absR(i, j2) + h[j2] * absR(i, j1);
+      const double length = std::hypot(R(i1, j), R(i2, j));
+      if (!overlaps(std::abs(t[i2] * R(i1, j) - t[i1] * R(i2, j)), ra + rb, length))
+        return CellVerdict::kClear;
+    }
+  }
+  return depth > margin_m ? CellVerdict::kHit : CellVerdict::kUndecided;
+}
+
+// One box at (c, R) against the grid: the worst verdict over the cells its bounding box meets.
+CellVerdict box_verdict(const CellGrid& g, const Eigen::Vector3d& c, const Eigen::Matrix3d& R,
+                        const Eigen::Vector3d& h, double margin_m) {
+  const Eigen::Matrix3d absR = R.cwiseAbs();
+  const Eigen::Vector3d reach = absR * h + Eigen::Vector3d::Constant(margin_m);
+  Eigen::Vector3i k_lo, k_hi, b_lo, b_hi;
+  for (int a = 0; a < 3; ++a) {  // cells [k r, (k + 1) r] that can meet [c - reach, c + reach]
+    k_lo[a] = cell_index((c[a] - reach[a]) / g.cell_m) - 1;
+    k_hi[a] = cell_index((c[a] + reach[a]) / g.cell_m) + 1;
+    b_lo[a] = std::max(0, (std::max(k_lo[a], g.key_lo[a]) - g.key_lo[a]) / kBlock);
+    b_hi[a] = std::min(g.blocks[a] - 1, (k_hi[a] - g.key_lo[a]) / kBlock);
+    if (k_hi[a] < g.key_lo[a] || b_lo[a] > b_hi[a]) return CellVerdict::kClear;
+  }
+  CellVerdict worst = CellVerdict::kClear;
+  for (int bx = b_lo[0]; bx <= b_hi[0]; ++bx)
+    for (int by = b_lo[1]; by <= b_hi[1]; ++by)
+      for (int bz = b_lo[2]; bz <= b_hi[2]; ++bz) {
+        const int b = (bx * g.blocks[1] + by) * g.blocks[2] + bz;
+        for (int i = g.start[b]; i < g.start[b + 1]; ++i) {
+          const Eigen::Vector3i& k = g.keys[i];
+          if ((k.array() < k_lo.array()).any() || (k.array() > k_hi.array()).any()) continue;
+          const AlignedBox cell{k.cast<double>() * g.cell_m,
+                                (k + Eigen::Vector3i::Ones()).cast<double>() * g.cell_m};
+          const CellVerdict v = classify_cell(cell, c, R, absR, h, margin_m);
+          if (v == CellVerdict::kHit) return v;
+          if (v == CellVerdict::kUndecided) worst = v;
+        }
+      }
+  return worst;
+}
+
+}  // namespace
+
+std::vector<CellVerdict> hand_cell_verdicts(const ConstPointsMap& points, const double* poses,
+                                            Eigen::Index n_poses,
+                                            const std::vector<GraspFrameBox>& boxes, double cell_m,
+                                            double margin_m, int threads) {
+  require(std::isfinite(cell_m) && cell_m > 0.0, "cell_m must be finite and > 0");
+  require(std::isfinite(margin_m) && margin_m >= 0.0, "margin_m must be finite and >= 0");
+  require(threads >= 0, "threads must be >= 0 (0: all cores)");
+  std::vector<CellVerdict> out(static_cast<std::size_t>(n_poses), CellVerdict::kClear);
+  const CellGrid grid = occupied_cells(points, cell_m);
+  if (grid.keys.empty()) return out;
+#pragma omp parallel for schedule(dynamic, 16) \
+    num_threads(threads > 0 ? threads : omp_get_max_threads())
+  for (Eigen::Index k = 0; k < n_poses; ++k) {
+    const Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> T(poses + 16 * k);
+    const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+    const Eigen::Vector3d p = T.topRightCorner<3, 1>();
+    CellVerdict worst = CellVerdict::kClear;
+    for (const GraspFrameBox& b : boxes) {
+      const CellVerdict v = box_verdict(grid, p + R * b.center, R, b.half, margin_m);
+      if (v == CellVerdict::kHit) {
+        worst = v;
+        break;
+      }
+      if (v == CellVerdict::kUndecided) worst = v;
+    }
+    out[static_cast<std::size_t>(k)] = worst;
+  }
+  return out;
 }
 
 HandSearchResult search_hands(const ConstPointsMap& points, const std::uint8_t* observed,

@@ -84,6 +84,29 @@ HandSearchResult search_hands(const ConstPointsMap& points, const std::uint8_t* 
                               const double* rotations, int orientations, const AlignedBox* table,
                               const HandSearchOptions& options);
 
+// An open-hand box in the grasp frame: axis-aligned there, centre and half extents [m].
+struct GraspFrameBox {
+  Eigen::Vector3d center, half;
+};
+
+// What the cell check knows of one hand against an occupied-cell cloud.
+enum class CellVerdict : std::int8_t {
+  kUndecided = -1,  // some box lies within the margin of a cell's surface, none sure to overlap
+  kClear = 0,       // every box is farther than the margin from every occupied cell
+  kHit = 1,         // some box overlaps an occupied cell by more than the margin
+};
+
+// The verdict of the open hand (its boxes) at each of K poses T_base_grasp (row-major 4x4,
+// 16 K doubles) against the cells of side cell_m that hold a point of the cloud: the leaves of
+// the octree coal builds from it (coal.makeOctree: coordinates cast to float, cell index
+// floor(coordinate * (1 / cell_m))). A box and a cell are compared on the 15 separating axes;
+// within margin_m of touching the answer is left undecided, for an exact solver to settle
+// (coal's GJK works to 1e-6 m). Poses are independent: any thread count gives the same result.
+std::vector<CellVerdict> hand_cell_verdicts(const ConstPointsMap& points, const double* poses,
+                                            Eigen::Index n_poses,
+                                            const std::vector<GraspFrameBox>& boxes, double cell_m,
+                                            double margin_m, int threads);
+
 // Separating-axis test of an axis-aligned box against an oriented box (centre c, rotation R
 // whose columns are its axes, half extents h); touching counts as overlapping.
 bool boxes_overlap(const AlignedBox& a, const Eigen::Vector3d& c, const Eigen::Matrix3d& R,

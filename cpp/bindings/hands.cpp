@@ -4,8 +4,10 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <cstdint>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "bindings/areas.h"
 #include "bindings/arrays.h"
@@ -88,6 +90,38 @@ void define_options(py::module_& m) {
       });
 }
 
+// (B, 3) box centres and half extents -> boxes; halves finite and > 0.
+std::vector<hands::GraspFrameBox> checked_boxes(const py::handle& centers,
+                                                const py::handle& halves) {
+  auto c = checked_matrix(centers, "box_centers", -1, 3);
+  auto h = checked_matrix(halves, "box_halves", c.shape(0), 3);
+  std::vector<hands::GraspFrameBox> boxes(static_cast<std::size_t>(c.shape(0)));
+  for (py::ssize_t i = 0; i < c.shape(0); ++i) {
+    boxes[i].center = {c.at(i, 0), c.at(i, 1), c.at(i, 2)};
+    boxes[i].half = {h.at(i, 0), h.at(i, 1), h.at(i, 2)};
+    if (!(boxes[i].half.array() > 0.0).all())
+      throw py::value_error("box_halves must be > 0, got row " + std::to_string(i));
+  }
+  return boxes;
+}
+
+// (K, 4, 4) float64, finite.
+py::array_t<double, py::array::c_style> checked_poses(const py::handle& obj) {
+  if (!py::isinstance<py::array>(obj))
+    throw py::value_error("poses must be a numpy array of shape (K, 4, 4) float64");
+  auto arr = py::reinterpret_borrow<py::array>(obj);
+  if (arr.ndim() != 3 || arr.shape(1) != 4 || arr.shape(2) != 4)
+    throw py::value_error("poses must be (K, 4, 4), got " + shape_str(arr));
+  if (!arr.dtype().is(py::dtype::of<double>()))
+    throw py::value_error("poses must be float64, got " + dtype_str(arr));
+  auto out = py::array_t<double, py::array::c_style>::ensure(arr);
+  for (py::ssize_t i = 0; i < out.size(); ++i)
+    if (!std::isfinite(out.data()[i]))
+      throw py::value_error("poses must be finite, got a non-finite value in pose " +
+                            std::to_string(i / 16));
+  return out;
+}
+
 }  // namespace
 
 void define_hands(py::module_& m) {
@@ -158,6 +192,49 @@ options : _HandSearchOptions
 Returns
 -------
 _HandSearchResult with position (H, 3), width (H,), score (H,), reason (H,), H = S * O.)doc");
+
+  m.def(
+      "_hand_cell_verdicts",
+      [](py::object points, py::object poses, py::object box_centers, py::object box_halves,
+         double cell_m, double margin_m, int threads) {
+        auto p = checked_matrix(points, "points", -1, 3);
+        auto T = checked_poses(poses);
+        const std::vector<hands::GraspFrameBox> boxes = checked_boxes(box_centers, box_halves);
+        if (!(std::isfinite(cell_m) && cell_m > 0.0))
+          throw py::value_error("cell_m must be finite and > 0, got " + std::to_string(cell_m));
+        if (!(std::isfinite(margin_m) && margin_m >= 0.0))
+          throw py::value_error("margin_m must be finite and >= 0, got " +
+                                std::to_string(margin_m));
+        if (threads < 0)
+          throw py::value_error("threads must be >= 0 (0: all cores), got " +
+                                std::to_string(threads));
+        std::vector<hands::CellVerdict> v;
+        {
+          py::gil_scoped_release release;
+          v = hands::hand_cell_verdicts(as_points(p), T.data(), T.shape(0), boxes, cell_m, margin_m,
+                                        threads);
+        }
+        py::array_t<std::int8_t> out(static_cast<py::ssize_t>(v.size()));
+        for (std::size_t k = 0; k < v.size(); ++k)
+          out.mutable_data()[k] = static_cast<std::int8_t>(v[k]);
+        return out;
+      },
+      py::arg("points"), py::arg("poses"), py::arg("box_centers"), py::arg("box_halves"),
+      py::arg("cell_m"), py::arg("margin_m"), py::arg("threads") = 0,
+      R"doc(The open hand at each pose against the occupied cells of a cloud (coal's octree leaves).
+
+Parameters
+----------
+points : (N, 3) float64 [m], the cloud
+poses : (K, 4, 4) float64, T_base_grasp of each hand
+box_centers, box_halves : (B, 3) float64 [m], the hand's boxes in the grasp frame
+cell_m : cell side [m] (the octree resolution)
+margin_m : band about touching left undecided [m]
+threads : OpenMP threads over the poses (0: all cores)
+
+Returns
+-------
+(K,) int8: 1 a box surely overlaps a cell, 0 every box surely clear, -1 undecided.)doc");
 }
 
 }  // namespace sharedgrasp::bindings

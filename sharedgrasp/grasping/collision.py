@@ -15,11 +15,14 @@ from pathlib import Path
 import coal
 import numpy as np
 import pinocchio as pin
-from scipy.spatial import cKDTree
 
 from sharedgrasp.errors import InputError
 from sharedgrasp.grasping.gripper import Box, GripperGeometry
 from sharedgrasp.kinematics.model import ARM_JOINTS, ArmModel
+
+# Within this of touching, the C++ cell check leaves a box and a cell to coal [m]: ten times the
+# tolerance coal's GJK solves box pairs to (1e-6 m), far above the rounding of the cells' bounds.
+CELL_MARGIN_M = 1e-5
 
 
 @dataclass(frozen=True)
@@ -69,43 +72,43 @@ def _check_poses(T: np.ndarray) -> np.ndarray:
 class HandCollisionChecker:
     """coal check of the open hand (palm, two pads) at each grasp pose.
 
+    The object check runs in C++ (``cpp/hands.h``, ``hand_cell_verdicts``): each box against
+    the octree's occupied cells on the separating axes. Only a hand it cannot settle (a box
+    within :data:`CELL_MARGIN_M` of touching a cell and none overlapping one by more) goes to
+    coal, box by box against the octree, so the verdicts are coal's.
+
     Parameters
     ----------
     gripper : the hand geometry; boxes are taken at ``gripper.max_opening``.
     octree_resolution_m : leaf size of the object octree [m].
+    threads : OpenMP threads of the C++ check (0: all cores); any count gives the same verdicts.
     """
 
-    def __init__(self, gripper: GripperGeometry, octree_resolution_m: float = 0.003):
+    def __init__(self, gripper: GripperGeometry, octree_resolution_m: float = 0.003, threads: int = 0):
         self.gripper = gripper
         self.resolution = octree_resolution_m
+        self.threads = int(threads)
         self.boxes: list[tuple[str, Box]] = gripper.boxes(gripper.max_opening)
         self._coal_boxes = [coal.Box(*(2.0 * b.half)) for _, b in self.boxes]
         # Corners of every box in the grasp frame, shape (8 * nboxes, 3): an exact AABB pre-filter.
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
         self._corners = np.vstack([b.center + signs * b.half for _, b in self.boxes])
-        # Box centres (B, 3) in the grasp frame and the radius of a ball round each centre outside
-        # which no point's octree cell can meet the box [m]: the box's half diagonal plus the
-        # diagonal of a cell (a leaf of side r holds its points, all within r sqrt(3) of them).
-        cell_reach = np.sqrt(3.0) * self.resolution + 1e-6
-        self._centers = np.array([b.center for _, b in self.boxes])
-        self._halves = np.array([b.half for _, b in self.boxes])
-        self._free_radius = np.array([float(np.linalg.norm(b.half)) + cell_reach for _, b in self.boxes])
-        # A point closer to a box's centre than its smallest half extent lies inside the box, and
-        # the cell holding it overlaps the box: a sure hit, again without coal.
-        self._hit_radius = np.array([float(np.min(b.half)) - 1e-9 for _, b in self.boxes])
-        # The same free test on a box cut into parts of about 2 cm (for the boxes the whole-box
-        # ball does not clear): parts' centres (P, 3), their box's index (P,) and free radii (P,).
-        parts, owner, radius = [], [], []
-        for i, (_, b) in enumerate(self.boxes):
-            n = np.maximum(1, np.ceil(b.half / 0.02)).astype(int)
-            half = b.half / n
-            grid = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), axis=-1).reshape(-1, 3)
-            parts.append(b.center - b.half + (2 * grid + 1) * half)
-            owner += [i] * len(grid)
-            radius += [float(np.linalg.norm(half)) + cell_reach] * len(grid)
-        self._part_centers = np.vstack(parts)
-        self._part_owner = np.array(owner)
-        self._part_radius = np.array(radius)
+        # Box centres and half extents (B, 3) in the grasp frame, for the C++ cell check.
+        self._centers = np.array([b.center for _, b in self.boxes], dtype=float)
+        self._halves = np.array([b.half for _, b in self.boxes], dtype=float)
+
+    def _cell_verdicts(self, T: np.ndarray, points_base: np.ndarray) -> np.ndarray:
+        """Per hand (K,) int8: 1 a box overlaps an occupied octree cell of ``points_base`` by more
+        than :data:`CELL_MARGIN_M`, 0 every box is farther than that from every cell, -1 neither."""
+        from sharedgrasp import _core
+
+        try:
+            return _core._hand_cell_verdicts(
+                np.ascontiguousarray(points_base, dtype=float), np.ascontiguousarray(T, dtype=float),
+                self._centers, self._halves, float(self.resolution), CELL_MARGIN_M, self.threads,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
 
     def _box_transforms(self, T_base_grasp: np.ndarray) -> list[coal.Transform3s]:
         """The coal placements of the hand's boxes at one grasp pose (4, 4)."""
@@ -130,7 +133,7 @@ class HandCollisionChecker:
         pts = np.asarray(points_base, dtype=float)
         req = coal.CollisionRequest()
         res = coal.CollisionResult()
-        # The boxes' placements only for the hands the AABB pre-filter leaves (built once each).
+        # The boxes' placements only for the hands coal is asked about (built once each).
         tfs: dict[int, list[coal.Transform3s]] = {}
 
         def placed(k: int) -> list[coal.Transform3s]:
@@ -139,44 +142,15 @@ class HandCollisionChecker:
             return tfs[k]
 
         if len(pts):
-            lo, hi = pts.min(axis=0) - self.resolution, pts.max(axis=0) + self.resolution
-            # The hand's bounding box: each box's centre (K, B, 3) +- |R| half (K, B, 3).
-            R = T[:, :3, :3]
-            centers = np.matmul(self._centers, R.transpose(0, 2, 1)) + T[:, None, :3, 3]
-            reach = np.matmul(self._halves, np.abs(R).transpose(0, 2, 1))
-            near = np.flatnonzero(
-                np.all(((centers + reach).max(axis=1) >= lo) & ((centers - reach).min(axis=1) <= hi), axis=1)
-            )
-            centers = centers[near]
-            # A second conservative pre-filter, per box: no point within its free radius, no
-            # occupied cell can touch it, and coal need not be asked (the verdict is unchanged).
-            tree = cKDTree(pts)
-            nearest_m = tree.query(
-                centers.reshape(-1, 3), k=1, distance_upper_bound=float(self._free_radius.max())
-            )[0].reshape(len(near), len(self.boxes))
-            maybe = nearest_m <= self._free_radius
-            sure = (nearest_m < self._hit_radius).any(axis=1)
-            object_hit[near[sure]] = True
-            maybe[sure] = False
-            rows, boxes = np.nonzero(maybe)
-            if len(rows):
-                # The boxes left: cleared if every part of theirs is clear.
-                mine = self._part_owner[None, :] == boxes[:, None]  # (M, P)
-                pair, part = np.nonzero(mine)
-                R, p = T[near[rows[pair]], :3, :3], T[near[rows[pair]], :3, 3]
-                part_centers = np.einsum("mij,mj->mi", R, self._part_centers[part]) + p
-                part_m = tree.query(part_centers, k=1, distance_upper_bound=float(self._part_radius.max()))[0]
-                touched = np.zeros(len(rows), dtype=bool)
-                np.logical_or.at(touched, pair, part_m <= self._part_radius[part])
-                maybe[rows[~touched], boxes[~touched]] = False
+            # The C++ separating-axis check settles every hand but those within CELL_MARGIN_M of
+            # touching a cell; coal decides those, so every verdict is coal's.
+            verdict = self._cell_verdicts(T, pts)
+            object_hit[verdict == 1] = True
+            undecided = np.flatnonzero(verdict < 0)
+            octree = coal.makeOctree(pts, self.resolution) if len(undecided) else None
             identity = coal.Transform3s()
-            left = np.flatnonzero(maybe.any(axis=1))
-            octree = coal.makeOctree(pts, self.resolution) if len(left) else None
-            for row in left:
-                k = near[row]
-                for geom, tf, m in zip(self._coal_boxes, placed(k), maybe[row], strict=True):
-                    if not m:
-                        continue
+            for k in undecided:
+                for geom, tf in zip(self._coal_boxes, placed(k), strict=True):
                     res.clear()
                     if coal.collide(geom, tf, octree, identity, req, res):
                         object_hit[k] = True
