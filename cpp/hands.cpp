@@ -136,7 +136,9 @@ struct HandCoords {
 
 // Fills h with the slab in the hand's frame and returns the middle of what lies across the
 // hand's path (GPD's finger placement along the closing axis).
-float to_hand_frame(const Slab& s, const Eigen::Matrix3d& R, const Thresholds& th, HandCoords* h) {
+float to_hand_frame(const Slab& s, const Eigen::Matrix3d& R, const Thresholds& th_in,
+                    HandCoords* h) {
+  const Thresholds th = th_in;  // a local copy: its fields stay in registers in the loops
   const std::size_t m = s.size(), f = s.fingers;
   h->x.resize(m);
   h->y.resize(m);
@@ -164,20 +166,21 @@ float to_hand_frame(const Slab& s, const Eigen::Matrix3d& R, const Thresholds& t
 }
 
 // Slide from far behind until the palm front or a finger tip touches a point (inf: nothing).
-float slide(const HandCoords& h, const Slab& s, float y0, const Thresholds& th) {
+float slide(const HandCoords& h, const Slab& s, float y0, const Thresholds& th_in) {
+  const Thresholds th = th_in;
   float sl = kInf;
   const float *x = h.x.data(), *y = h.y.data(), *z = s.z.data();
   const std::size_t f = s.fingers, m = s.size();
 #pragma omp simd reduction(min : sl)
   for (std::size_t i = 0; i < f; ++i) {
     const float ay = std::abs(y[i] - y0);
-    const bool finger = ay > th.inner_clear && ay < th.outer_clear;
+    const bool finger = (ay > th.inner_clear) & (ay < th.outer_clear);
     const bool palm = ay < th.palm_y_clear;
     sl = std::min(sl, finger ? x[i] - th.slide_tip : (palm ? x[i] - th.slide_palm : kInf));
   }
 #pragma omp simd reduction(min : sl)
   for (std::size_t i = f; i < m; ++i) {
-    const bool palm = std::abs(y[i] - y0) < th.palm_y_clear && std::abs(z[i]) < th.palm_z_clear;
+    const bool palm = (std::abs(y[i] - y0) < th.palm_y_clear) & (std::abs(z[i]) < th.palm_z_clear);
     sl = std::min(sl, palm ? x[i] - th.slide_palm : kInf);
   }
   return sl;
@@ -190,7 +193,8 @@ struct Closing {
 };
 
 Closing closing_region(const HandCoords& h, const Slab& s, float y0, float slide_m,
-                       const Thresholds& th) {
+                       const Thresholds& th_in) {
+  const Thresholds th = th_in;
   int count = 0;
   float lo = kInf, hi = -kInf, obs_lo = kInf, obs_hi = -kInf;
   const float *x = h.x.data(), *y = h.y.data(), *z = s.z.data(), *obs = s.observed.data();
@@ -198,9 +202,9 @@ Closing closing_region(const HandCoords& h, const Slab& s, float y0, float slide
 #pragma omp simd reduction(+ : count) reduction(min : lo, obs_lo) reduction(max : hi, obs_hi)
   for (std::size_t i = 0; i < f; ++i) {
     const float xr = x[i] - slide_m, ys = y[i] - y0;
-    const bool in = xr > th.palm_front && xr < th.tip && std::abs(ys) < th.inner_clear &&
-                    std::abs(z[i]) < th.finger_z;
-    const bool seen = in && obs[i] > 0.0f;
+    const bool in = (xr > th.palm_front) & (xr < th.tip) & (std::abs(ys) < th.inner_clear) &
+                    (std::abs(z[i]) < th.finger_z);
+    const bool seen = in & (obs[i] > 0.0f);
     count += in ? 1 : 0;
     lo = std::min(lo, in ? ys : kInf);
     hi = std::max(hi, in ? ys : -kInf);
@@ -219,7 +223,8 @@ struct Support {
 // points in the band next to each jaw (one pass; the support counts only for a clear hand).
 Support clear_and_support(const HandCoords& h, const Slab& s, const Eigen::Vector3d& closing_axis,
                           float y0, float slide_m, float yc, const Closing& c,
-                          const Thresholds& th) {
+                          const Thresholds& th_in) {
+  const Thresholds th = th_in;
   const float cx = static_cast<float>(closing_axis[0]), cy = static_cast<float>(closing_axis[1]),
               cz = static_cast<float>(closing_axis[2]);
   const float left_edge = c.obs_hi - th.extremal, right_edge = c.obs_lo + th.extremal;
@@ -231,23 +236,23 @@ Support clear_and_support(const HandCoords& h, const Slab& s, const Eigen::Vecto
   for (std::size_t i = 0; i < f; ++i) {
     const float xr = x[i] - slide_m, ys = y[i] - y0, az = std::abs(z[i]);
     const float yy = ys + y0, yr = std::abs(yy - yc);
-    const bool finger =
-        xr > th.finger_x0_clear && xr < th.tip_hit && yr > th.inner_clear && yr < th.outer_clear;
-    const bool palm = yr < th.palm_y_clear && xr > th.palm_back_clear && xr < th.palm_front_hit;
-    hits += (finger || palm) ? 1 : 0;
-    const bool in = obs[i] > 0.0f && xr > th.palm_front && xr < th.tip &&
-                    std::abs(ys) < th.inner_clear && az < th.finger_z;
+    const bool finger = (xr > th.finger_x0_clear) & (xr < th.tip_hit) & (yr > th.inner_clear) &
+                        (yr < th.outer_clear);
+    const bool palm = (yr < th.palm_y_clear) & (xr > th.palm_back_clear) & (xr < th.palm_front_hit);
+    hits += (finger | palm) ? 1 : 0;
+    const bool in = (obs[i] > 0.0f) & (xr > th.palm_front) & (xr < th.tip) &
+                    (std::abs(ys) < th.inner_clear) & (az < th.finger_z);
     const float n_closing = cx * nx[i] + cy * ny[i] + cz * nz[i];
-    const bool left = in && yy > left_edge, right = in && yy < right_edge;
+    const bool left = in & (yy > left_edge), right = in & (yy < right_edge);
     total += (left ? 1 : 0) + (right ? 1 : 0);
-    left_ok += (left && n_closing > th.cos_cone) ? 1 : 0;
-    right_ok += (right && -n_closing > th.cos_cone) ? 1 : 0;
+    left_ok += (left & (n_closing > th.cos_cone)) ? 1 : 0;
+    right_ok += (right & (-n_closing > th.cos_cone)) ? 1 : 0;
   }
 #pragma omp simd reduction(+ : hits)
   for (std::size_t i = f; i < m; ++i) {
     const float xr = x[i] - slide_m, yr = std::abs(y[i] - yc);
-    hits += (yr < th.palm_y_clear && std::abs(z[i]) < th.palm_z_clear && xr > th.palm_back_clear &&
-             xr < th.palm_front_hit)
+    hits += ((yr < th.palm_y_clear) & (std::abs(z[i]) < th.palm_z_clear) &
+             (xr > th.palm_back_clear) & (xr < th.palm_front_hit))
                 ? 1
                 : 0;
   }
@@ -331,6 +336,37 @@ void evaluate_hand(const Slab& slab, const HandCoords& hc, float y0, const Const
   reason = static_cast<int>(HandReason::kCollisionTable);
   if (table && any_box_overlaps(*table, boxes, R, p)) return;
   reason = static_cast<int>(HandReason::kKept);
+}
+
+// What every sample's hands share.
+struct SearchContext {
+  const ConstPointsMap& points;
+  const std::uint8_t* observed;
+  const ConstPointsMap& normals;
+  const double* rotations;  // all hands' row-major 3x3 rotations
+  int orientations;
+  const AlignedBox* table;
+  const HandBoxes& boxes;
+  const Thresholds& th;
+  const HandSearchOptions& options;
+};
+
+// The hands of sample s: its slab gathered once, then every orientation on it. Built for AVX2
+// as well as for the baseline instruction set, the loader picking the one the CPU runs: the
+// same float operations (no fused multiply-add) in wider vectors, so the same hands anywhere.
+__attribute__((target_clones("avx2", "default"), flatten)) void evaluate_sample(
+    const SearchContext& c, const Eigen::Vector3d& o, Eigen::Index s, Slab* slab, HandCoords* hc,
+    HandSearchResult* out) {
+  const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R0(c.rotations +
+                                                                          9 * s * c.orientations);
+  gather_slab(c.points, c.observed, c.normals, o, R0.col(2), c.th, slab);
+  for (int k = 0; k < c.orientations; ++k) {
+    const Eigen::Index hand = s * c.orientations + k;
+    const Eigen::Matrix3d R =
+        Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.rotations + 9 * hand);
+    const float y0 = to_hand_frame(*slab, R, c.th, hc);
+    evaluate_hand(*slab, *hc, y0, c.points, o, R, c.table, c.boxes, c.th, c.options, hand, out);
+  }
 }
 
 }  // namespace
@@ -549,24 +585,15 @@ HandSearchResult search_hands(const ConstPointsMap& points, const std::uint8_t* 
   out.width.assign(static_cast<std::size_t>(H), 0.0);
   out.score.assign(static_cast<std::size_t>(H), 0.0);
   out.reason.assign(static_cast<std::size_t>(H), static_cast<int>(HandReason::kEmptyClosingRegion));
+  const SearchContext context{points, observed, normals, rotations, orientations,
+                              table,  boxes,    th,      options};
 #pragma omp parallel num_threads(options.threads > 0 ? options.threads : omp_get_max_threads())
   {
     Slab slab;
     HandCoords hc;
 #pragma omp for schedule(dynamic, 4)
-    for (Eigen::Index s = 0; s < S; ++s) {
-      const Eigen::Vector3d o = origins.row(s).transpose();
-      const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R0(rotations +
-                                                                              9 * s * orientations);
-      gather_slab(points, observed, normals, o, R0.col(2), th, &slab);
-      for (int k = 0; k < orientations; ++k) {
-        const Eigen::Index hand = s * orientations + k;
-        const Eigen::Matrix3d R =
-            Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(rotations + 9 * hand);
-        const float y0 = to_hand_frame(slab, R, th, &hc);
-        evaluate_hand(slab, hc, y0, points, o, R, table, boxes, th, options, hand, &out);
-      }
-    }
+    for (Eigen::Index s = 0; s < S; ++s)
+      evaluate_sample(context, origins.row(s).transpose(), s, &slab, &hc, &out);
   }
   return out;
 }
