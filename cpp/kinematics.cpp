@@ -514,6 +514,8 @@ IkBatchResult ArmChain::ik_batch(const Eigen::Ref<const PoseBatch>& T_targets,
   out.rot_err_rad.resize(n);
   out.iterations.resize(n);
   out.restarts.resize(n);
+  const int n_threads = options.threads > 0 ? options.threads : omp_get_max_threads();
+#pragma omp parallel for schedule(dynamic, 4) num_threads(n_threads) if (n > 1 && n_threads > 1)
   for (Eigen::Index i = 0; i < n; ++i) {
     const Pose T = Eigen::Map<const RowPose>(T_targets.row(i).data());
     const Config seed = seeds.row(seeds.rows() == 1 ? 0 : i).transpose();
@@ -549,36 +551,39 @@ SearchResult ArmChain::search(const Eigen::Ref<const PoseBatch>& T_candidates,
   sample_options.restarts = 0;
   const Config central_lower = lower_ + 0.25 * (upper_ - lower_);
   const Config central_upper = upper_ - 0.25 * (upper_ - lower_);
-  Jacobian J;
-  auto score_of = [&](const Config& q, double* M, double* P) {
-    forward(q, nullptr, &J);
-    *M = manipulability(J);
-    *P = penalty(q, options.k);
-    return options.use_penalty ? *P * *M : *M;
-  };
-  // The score's gradient (forward differences, backward at an upper limit) projected on the
-  // null space of J, I - J^T (J J^T)^-1 J, and normalised: the uphill direction of the
-  // self-motion, along which the end-effector does not move to first order.
-  IkOptions refine_options = sample_options;
-  refine_options.max_iters = std::min(refine_options.max_iters, 30);
-  auto null_space_gradient = [&](const Config& q) {
-    double M0 = 0.0, P0 = 0.0;
-    const double s0 = score_of(q, &M0, &P0);
-    const Jacobian J0 = J;
-    Config gradient;
-    for (int j = 0; j < kDof; ++j) {
-      const double h = q[j] + 1e-6 <= upper_[j] ? 1e-6 : -1e-6;
-      Config qh = q;
-      qh[j] += h;
-      double Mh = 0.0, Ph = 0.0;
-      gradient[j] = (score_of(qh, &Mh, &Ph) - s0) / h;
-    }
-    const Vector6d Jg = J0 * gradient;
-    Config direction = gradient - damped_step(J0, Jg, 1e-9);
-    const double norm = direction.norm();
-    return norm > 0.0 ? Config(direction / norm) : Config(Config::Zero());
-  };
+  const int n_threads = options.ik.threads > 0 ? options.ik.threads : omp_get_max_threads();
+#pragma omp parallel for schedule(dynamic, 4) num_threads(n_threads) if (n > 1 && n_threads > 1)
   for (Eigen::Index i = 0; i < n; ++i) {
+    // Each candidate's own Jacobian and helpers: candidates are independent (threads).
+    Jacobian J;
+    auto score_of = [&](const Config& q, double* M, double* P) {
+      forward(q, nullptr, &J);
+      *M = manipulability(J);
+      *P = penalty(q, options.k);
+      return options.use_penalty ? *P * *M : *M;
+    };
+    // The score's gradient (forward differences, backward at an upper limit) projected on the
+    // null space of J, I - J^T (J J^T)^-1 J, and normalised: the uphill direction of the
+    // self-motion, along which the end-effector does not move to first order.
+    IkOptions refine_options = sample_options;
+    refine_options.max_iters = std::min(refine_options.max_iters, 30);
+    auto null_space_gradient = [&](const Config& q) {
+      double M0 = 0.0, P0 = 0.0;
+      const double s0 = score_of(q, &M0, &P0);
+      const Jacobian J0 = J;
+      Config gradient;
+      for (int j = 0; j < kDof; ++j) {
+        const double h = q[j] + 1e-6 <= upper_[j] ? 1e-6 : -1e-6;
+        Config qh = q;
+        qh[j] += h;
+        double Mh = 0.0, Ph = 0.0;
+        gradient[j] = (score_of(qh, &Mh, &Ph) - s0) / h;
+      }
+      const Vector6d Jg = J0 * gradient;
+      Config direction = gradient - damped_step(J0, Jg, 1e-9);
+      const double norm = direction.norm();
+      return norm > 0.0 ? Config(direction / norm) : Config(Config::Zero());
+    };
     const Pose T = Eigen::Map<const RowPose>(T_candidates.row(i).data());
     const Config q_seed = seeds.row(seeds.rows() == 1 ? 0 : i).transpose();
     // Streams: the first solve uses the candidate's index, as ik_batch does, so it is the plain IK

@@ -59,6 +59,9 @@ struct IkOptions {
   double singular_manipulability = 1e-2;
   double max_step_rad = 1.0;  // largest joint change per iteration
   int stall_iters = 3;        // iterations without 1 % progress before a restart
+  // OpenMP threads over the targets of a batch (ik_batch, search); 0: all cores. Each target is
+  // solved alone from its own random stream, so any count gives the same result.
+  int threads = 1;
 };
 
 struct IkSolution {

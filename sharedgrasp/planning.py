@@ -46,8 +46,9 @@ class PlannerConfig:
     # per-tick IK: the selection solves IK from the current configuration and climbs C along
     # its self-motion (restarts=0), instead of searching the whole self-motion manifold as the
     # heatmap does (a far-away arm posture with a higher C is of no use if the arm must swing
-    # around to reach it).
-    selection: SelectionConfig = field(default_factory=lambda: SelectionConfig(restarts=0))
+    # around to reach it). The search and the planner's batched IK run on every core (threads=0):
+    # the candidates are solved independently, so the result is the same.
+    selection: SelectionConfig = field(default_factory=lambda: SelectionConfig(restarts=0, threads=0))
     # Pick-and-place of an upright bottle: the hand comes from the side, as in the paper's
     # Fig. 3 and 5 (grasps all around the object). A top-down grasp closes on the 3 cm cap and
     # must carry a 0.4 kg bottle by its neck; approaches steeper than this are not candidates.
@@ -166,7 +167,7 @@ class GraspPlanner:
         offset = self.config.controller.pregrasp_offset_m
         T_pre = np.stack([translate_along_approach(g.T_base_grasp, -offset) for g in ranked])
         q_grasp = np.stack([g.q for g in ranked])
-        ik = self.selector.chain.ik(T_pre, q_grasp, restarts=0, seed=0)
+        ik = self.selector.chain.ik(T_pre, q_grasp, restarts=0, seed=0, threads=self.config.selection.threads)
         found, tried = [], 0
         for k, grasp in enumerate(ranked):
             if not ik.success[k] or np.max(np.abs(ik.q[k] - q_grasp[k])) > BRANCH_JUMP_RAD:
@@ -339,7 +340,8 @@ class GraspPlanner:
         for p_drop in np.atleast_2d(np.asarray(p_base_drop, dtype=float)):
             T_place = T_grasp.copy()
             T_place[:, :3, 3] += p_drop - _object_base(obj)
-            keep &= np.asarray(self.selector.chain.ik(T_place, q_seed, seed=0).success, dtype=bool)
+            ik = self.selector.chain.ik(T_place, q_seed, seed=0, threads=self.config.selection.threads)
+            keep &= np.asarray(ik.success, dtype=bool)
         return T_grasp[keep]
 
     def plan(

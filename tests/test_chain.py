@@ -278,6 +278,17 @@ def test_ik_unreachable_target_is_best_effort_inside_limits(arm, chain):
 # --- penalized-manipulability search -----------------------------------------------------------
 
 
+def test_ik_on_openmp_threads_gives_the_serial_result(arm, chain, targets):
+    """Each target is solved alone from its own random stream: the thread count changes nothing."""
+    _, T = targets
+    mid = 0.5 * (arm.limits.lower + arm.limits.upper)
+    serial = chain.ik(T[:200], mid, seed=5)
+    for threads in (0, 2, 3):
+        parallel = chain.ik(T[:200], mid, seed=5, threads=threads)
+        for name in ("q", "success", "pos_err_m", "rot_err_rad", "iterations", "restarts"):
+            np.testing.assert_array_equal(getattr(parallel, name), getattr(serial, name))
+
+
 @pytest.fixture(scope="module")
 def candidates(arm, chain):
     rng = np.random.default_rng(99)
@@ -308,6 +319,14 @@ def test_search_ranks_by_c_and_matches_brute_force(arm, chain, candidates):
     np.testing.assert_array_equal(result.order, np.argsort(-C_ref, kind="stable")[:22])
     assert np.all(np.isnan(result.score[[5, 17]]))
     np.testing.assert_array_equal(result.best_q, result.q[result.best_index])
+
+
+def test_search_on_openmp_threads_gives_the_serial_result(arm, chain, candidates):
+    serial = chain.search(candidates, arm.q_prefer, seed=4)
+    parallel = chain.search(candidates, arm.q_prefer, seed=4, threads=2)
+    for name in ("q", "reachable", "manipulability", "penalty", "penalized", "score", "order"):
+        np.testing.assert_array_equal(getattr(parallel, name), getattr(serial, name))
+    assert parallel.best_index == serial.best_index
 
 
 def test_search_explores_the_self_motion(arm, chain, candidates):
@@ -452,6 +471,8 @@ def test_bad_ik_and_search_arguments_raise_value_error(arm, chain):
         chain.search(T, arm.q_prefer, restarts=-1)
     with pytest.raises(ValueError, match="refine_steps"):
         chain.search(T, arm.q_prefer, refine_steps=1.5)
+    with pytest.raises(ValueError, match="threads"):
+        chain.ik(T, arm.q_prefer, threads=-1)
 
 
 def test_binding_checks_dtype_shape_and_values(arm):

@@ -148,6 +148,8 @@ void check_options(const kin::IkOptions& o) {
     throw py::value_error("restarts must be >= 0, got " + std::to_string(o.restarts));
   if (o.stall_iters < 1)
     throw py::value_error("stall_iters must be >= 1, got " + std::to_string(o.stall_iters));
+  if (o.threads < 0)
+    throw py::value_error("threads must be >= 0 (0: all cores), got " + std::to_string(o.threads));
 }
 
 template <typename Derived>
@@ -325,6 +327,8 @@ void define_kinematics(py::module_& m) {
       .def_readwrite("singular_manipulability", &kin::IkOptions::singular_manipulability)
       .def_readwrite("max_step_rad", &kin::IkOptions::max_step_rad)
       .def_readwrite("stall_iters", &kin::IkOptions::stall_iters)
+      .def_readwrite("threads", &kin::IkOptions::threads,
+                     "OpenMP threads over a batch's targets (0: all cores)")
       .def("__repr__", [](const kin::IkOptions& o) {
         std::ostringstream s;
         s << "_IkOptions(tol_pos_m=" << o.tol_pos_m << ", tol_rot_rad=" << o.tol_rot_rad

@@ -34,7 +34,9 @@ REJECTIONS: tuple[str, ...] = ("invalid_pose", "unreachable", "arm_table_collisi
 class SelectionConfig:
     """k : eq. (9) scale; use_penalty : rank by C (eq. 10) or by M (eq. 8); restarts : IK solves
     per reachable candidate from random configurations (the C-maximising self-motion search);
-    seed : their seed; max_iters, ik_restarts : IK budget per candidate and restarts on stall."""
+    seed : their seed; max_iters, ik_restarts : IK budget per candidate and restarts on stall;
+    threads : OpenMP threads of the C++ search over the candidates (0: all cores; any count
+    gives the same result)."""
 
     k: float = DEFAULT_PENALTY_K
     use_penalty: bool = True
@@ -42,12 +44,15 @@ class SelectionConfig:
     seed: int = 0
     max_iters: int = 1000
     ik_restarts: int = 40
+    threads: int = 1
 
     def validate(self) -> None:
         if not (math.isfinite(self.k) and self.k > 0.0):
             raise ConfigError(f"k must be a positive number, got {self.k}")
         if self.restarts < 0:
             raise ConfigError(f"restarts must be >= 0, got {self.restarts}")
+        if self.threads < 0:
+            raise ConfigError(f"threads must be >= 0 (0: all cores), got {self.threads}")
 
 
 class SearchLike(Protocol):
@@ -65,7 +70,7 @@ class ChainLike(Protocol):
     """The batched search (:meth:`sharedgrasp.kinematics.chain.ArmChain.search`)."""
 
     def search(self, T_candidates: np.ndarray, q_seed: np.ndarray, *, k: float, use_penalty: bool,
-               restarts: int, seed: int, max_iters: int, ik_restarts: int) -> SearchLike: ...  # fmt: skip
+               restarts: int, seed: int, max_iters: int, ik_restarts: int, threads: int) -> SearchLike: ...  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -161,8 +166,9 @@ class GraspSelector:
         if len(idx) == 0:
             return SelectionResult(None, [], counts, cfg.use_penalty, cfg.k)
         res = self.chain.search(
-            T[idx], q0, k=cfg.k, use_penalty=cfg.use_penalty, restarts=cfg.restarts, seed=cfg.seed
-        )
+            T[idx], q0, k=cfg.k, use_penalty=cfg.use_penalty, restarts=cfg.restarts, seed=cfg.seed,
+            threads=cfg.threads,
+        )  # fmt: skip
         reachable = np.asarray(res.reachable, dtype=bool)
         counts["unreachable"] = int((~reachable).sum())
         M, P, C = (np.asarray(v, dtype=float) for v in (res.manipulability, res.penalty, res.penalized))
@@ -228,9 +234,11 @@ class PinocchioSearch:
         return q, False
 
     def search(self, T_candidates: np.ndarray, q_seed: np.ndarray, *, k: float, use_penalty: bool,
-               restarts: int, seed: int, max_iters: int | None = None, ik_restarts: int = 0) -> ReferenceSearchResult:  # fmt: skip
+               restarts: int, seed: int, max_iters: int | None = None, ik_restarts: int = 0,
+               threads: int = 1) -> ReferenceSearchResult:  # fmt: skip
         """IK from ``q_seed`` and from ``restarts`` random configurations per candidate (``max_iters``
-        per solve, default the constructor's; ``ik_restarts`` is not used: each solve is one attempt)."""
+        per solve, default the constructor's; ``ik_restarts`` is not used: each solve is one attempt;
+        ``threads`` neither: the loop is Python's)."""
         arm = self.arm
         rng = np.random.default_rng(seed)
         K = len(T_candidates)

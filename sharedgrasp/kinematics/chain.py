@@ -251,8 +251,9 @@ class ArmChain:
         e, single = self._scalars(Q, k)
         return float(e.penalized[0]) if single else e.penalized
 
-    def _ik_options(self, tol_pos_m, tol_rot_rad, max_iters, restarts, seed):
+    def _ik_options(self, tol_pos_m, tol_rot_rad, max_iters, restarts, seed, threads=1):
         options = _core._IkOptions()
+        options.threads = _count(threads, "threads")
         options.tol_pos_m = _positive(tol_pos_m, "tol_pos_m")
         options.tol_rot_rad = _positive(tol_rot_rad, "tol_rot_rad")
         options.max_iters = _count(max_iters, "max_iters")
@@ -270,6 +271,7 @@ class ArmChain:
         max_iters: int = DEFAULT_IK_MAX_ITERS,
         restarts: int = DEFAULT_IK_RESTARTS,
         seed: int = 0,
+        threads: int = 1,
     ) -> IkBatchResult:
         """Damped-least-squares IK of the end-effector for every target, in one call.
 
@@ -288,12 +290,14 @@ class ArmChain:
         max_iters : iteration budget per target over all attempts.
         restarts : random restarts allowed per target.
         seed : seed of the restarts; the same seed gives the same result.
+        threads : OpenMP threads over the targets (0: all cores); each target is solved alone
+            from its own random stream, so any count gives the same result.
         """
         T = _poses(T_targets, "T_targets")
         seeds, _ = _configs(q_seed, "q_seed")
         if seeds.shape[0] not in (1, T.shape[0]):
             raise InputError(f"q_seed must be (7,) or ({T.shape[0]}, 7), got {seeds.shape}")
-        options = self._ik_options(tol_pos_m, tol_rot_rad, max_iters, restarts, seed)
+        options = self._ik_options(tol_pos_m, tol_rot_rad, max_iters, restarts, seed, threads)
         r = _kernel(self._chain.ik, T, seeds, options)
         return IkBatchResult(r.q, r.success, r.pos_err_m, r.rot_err_rad, r.iterations, r.restarts)
 
@@ -311,6 +315,7 @@ class ArmChain:
         tol_rot_rad: float = DEFAULT_TOL_ROT_RAD,
         max_iters: int = SEARCH_MAX_ITERS,
         ik_restarts: int = SEARCH_IK_RESTARTS,
+        threads: int = 1,
     ) -> SearchResult:
         """Penalized-manipulability search over grasp candidates (eq. 8-10).
 
@@ -341,13 +346,15 @@ class ArmChain:
         seed : seed of all random configurations; the same seed gives the same result.
         tol_pos_m, tol_rot_rad : as in :meth:`ik`.
         max_iters, ik_restarts : IK budget per candidate; see :data:`SEARCH_MAX_ITERS`.
+        threads : OpenMP threads over the candidates (0: all cores); any count gives the same
+            result (as in :meth:`ik`).
         """
         T = _poses(T_candidates, "T_candidates")
         seeds, _ = _configs(q_seed, "q_seed")
         if seeds.shape[0] not in (1, T.shape[0]):
             raise InputError(f"q_seed must be (7,) or ({T.shape[0]}, 7), got {seeds.shape}")
         options = _core._SearchOptions()
-        options.ik = self._ik_options(tol_pos_m, tol_rot_rad, max_iters, ik_restarts, seed)
+        options.ik = self._ik_options(tol_pos_m, tol_rot_rad, max_iters, ik_restarts, seed, threads)
         options.k = _positive(k, "k")
         options.use_penalty = bool(use_penalty)
         options.self_motion_samples = _count(restarts, "restarts")
