@@ -504,7 +504,7 @@ void ArmChain::evaluate_batch(const Eigen::Ref<const ConfigBatch>& Q, double k,
 
 IkBatchResult ArmChain::ik_batch(const Eigen::Ref<const PoseBatch>& T_targets,
                                  const Eigen::Ref<const ConfigBatch>& seeds,
-                                 const IkOptions& options) const {
+                                 const IkOptions& options, const std::uint64_t* streams) const {
   const Eigen::Index n = T_targets.rows();
   require(seeds.rows() == 1 || seeds.rows() == n, "seeds must have one row or one row per target");
   IkBatchResult out;
@@ -519,7 +519,8 @@ IkBatchResult ArmChain::ik_batch(const Eigen::Ref<const PoseBatch>& T_targets,
   for (Eigen::Index i = 0; i < n; ++i) {
     const Pose T = Eigen::Map<const RowPose>(T_targets.row(i).data());
     const Config seed = seeds.row(seeds.rows() == 1 ? 0 : i).transpose();
-    const IkSolution s = solve_ik(T, seed, options, static_cast<std::uint64_t>(i));
+    const IkSolution s =
+        solve_ik(T, seed, options, streams ? streams[i] : static_cast<std::uint64_t>(i));
     out.q.row(i) = s.q.transpose();
     out.success[i] = s.success;
     out.pos_err_m[i] = s.pos_err_m;

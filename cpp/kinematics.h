@@ -166,10 +166,12 @@ class ArmChain {
                       Eigen::Ref<ScalarBatch> P_out, Eigen::Ref<ScalarBatch> C_out,
                       int threads = 1) const;
 
-  // One seed row per target, or a single row used for every target.
+  // One seed row per target, or a single row used for every target. Target i draws its
+  // restarts from random stream streams[i] (its index i when streams is null): a subset of a
+  // batch solved with its indices in the batch gets the batch's results.
   IkBatchResult ik_batch(const Eigen::Ref<const PoseBatch>& T_targets,
-                         const Eigen::Ref<const ConfigBatch>& seeds,
-                         const IkOptions& options) const;
+                         const Eigen::Ref<const ConfigBatch>& seeds, const IkOptions& options,
+                         const std::uint64_t* streams = nullptr) const;
 
   // One seed row per candidate (e.g. warm starts from a neighbouring object position), or a
   // single row (the current or preferred configuration) used for every candidate.

@@ -34,6 +34,9 @@ log = logging.getLogger(__name__)
 # A pre-grasp configuration further than this from its grasp's, in any joint, is on another
 # branch of the self-motion: the straight way in (12 cm) would swing the arm round [rad].
 BRANCH_JUMP_RAD = 0.6
+# Ranked grasps whose pre-grasp configurations are solved in one IK call: the first few ranks
+# usually give the grasp and its fallbacks, and the rest are never looked at.
+PREGRASP_BATCH = 8
 
 
 @dataclass(frozen=True)
@@ -157,33 +160,44 @@ class GraspPlanner:
         pre-grasp configuration: ``[(RankedGrasp, q_pregrasp), ...]``, best first; only the first
         ``limit`` ranks whose pre-grasp configuration exists and is collision-free are tried.
 
-        The pre-grasp configurations of every ranked grasp are solved in one batched C++ IK call,
-        each seeded with its grasp's configuration (so it lands on the grasp's branch), and checked
-        against the world; the per-tick simulation of the way in, the lift and the carries runs
-        only on those that pass, in rank order, until enough are found.
+        The pre-grasp configurations are solved by the batched C++ IK, each seeded with its grasp's
+        configuration (so it lands on the grasp's branch), in batches of ``PREGRASP_BATCH`` in rank
+        order as the loop reaches them (without restarts no solve draws a random number: the
+        batches change nothing), and checked against the world; the per-tick simulation of the
+        way in, the lift and the carries runs only on those that pass, in rank order, until
+        enough are found.
         """
         if not ranked:
             return []
-        offset = self.config.controller.pregrasp_offset_m
-        T_pre = np.stack([translate_along_approach(g.T_base_grasp, -offset) for g in ranked])
-        q_grasp = np.stack([g.q for g in ranked])
-        ik = self.selector.chain.ik(T_pre, q_grasp, restarts=0, seed=0, threads=self.config.selection.threads)
         found, tried = [], 0
         for k, grasp in enumerate(ranked):
-            if not ik.success[k] or np.max(np.abs(ik.q[k] - q_grasp[k])) > BRANCH_JUMP_RAD:
+            if k % PREGRASP_BATCH == 0:
+                q_grasp, q_pre, reached = self._pregrasp_batch(ranked[k : k + PREGRASP_BATCH])
+            j = k % PREGRASP_BATCH
+            if not reached[j] or np.max(np.abs(q_pre[j] - q_grasp[j])) > BRANCH_JUMP_RAD:
                 self._reject("pregrasp_ik")
                 continue
-            if world.in_collision(ik.q[k]):
+            if world.in_collision(q_pre[j]):
                 self._reject("pregrasp_collision")
                 continue
             tried += 1
-            if self._way_in_and_lift(ik.q[k], grasp.T_base_grasp, grasp.q, carries, world, obstacle):
-                found.append((grasp, ik.q[k].copy()))
+            if self._way_in_and_lift(q_pre[j], grasp.T_base_grasp, grasp.q, carries, world, obstacle):
+                found.append((grasp, q_pre[j].copy()))
                 if len(found) > self.config.fallbacks:
                     break
             if tried >= limit:
                 break
         return found
+
+    def _pregrasp_batch(self, ranked) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q_grasp (K, 7), q_pregrasp (K, 7), reached (K,)) of ranked grasps: the pre-grasp pose
+        ``pregrasp_offset_m`` back along each approach, solved from its grasp's configuration
+        without restarts [rad]."""
+        offset = self.config.controller.pregrasp_offset_m
+        T_pre = np.stack([translate_along_approach(g.T_base_grasp, -offset) for g in ranked])
+        q_grasp = np.stack([g.q for g in ranked])
+        ik = self.selector.chain.ik(T_pre, q_grasp, restarts=0, seed=0, threads=self.config.selection.threads)
+        return q_grasp, ik.q, np.asarray(ik.success, dtype=bool)
 
     def _way_in_and_lift(
         self, q_pre: np.ndarray, T_grasp: np.ndarray, q_grasp: np.ndarray, carries, world, obstacle: str
@@ -335,13 +349,22 @@ class GraspPlanner:
 
     def _placeable(self, T_grasp: np.ndarray, obj, p_base_drop: np.ndarray, q_seed: np.ndarray) -> np.ndarray:
         """The grasps whose place poses over every point of ``p_base_drop`` (3,) or (S, 3) the arm
-        reaches (batched C++ IK)."""
+        reaches (batched C++ IK).
+
+        Each drop point is solved only for the grasps that reached every earlier one, each with
+        its index among all the grasps as its random stream, so the verdicts are those of solving
+        every grasp at every point (an unreachable place pose spends the IK's whole budget)."""
         keep = np.ones(len(T_grasp), dtype=bool)
         for p_drop in np.atleast_2d(np.asarray(p_base_drop, dtype=float)):
-            T_place = T_grasp.copy()
+            left = np.flatnonzero(keep)
+            if not len(left):
+                break
+            T_place = T_grasp[left].copy()
             T_place[:, :3, 3] += p_drop - _object_base(obj)
-            ik = self.selector.chain.ik(T_place, q_seed, seed=0, threads=self.config.selection.threads)
-            keep &= np.asarray(ik.success, dtype=bool)
+            ik = self.selector.chain.ik(
+                T_place, q_seed, seed=0, threads=self.config.selection.threads, streams=left
+            )
+            keep[left] = np.asarray(ik.success, dtype=bool)
         return T_grasp[keep]
 
     def plan(

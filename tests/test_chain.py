@@ -278,6 +278,22 @@ def test_ik_unreachable_target_is_best_effort_inside_limits(arm, chain):
 # --- penalized-manipulability search -----------------------------------------------------------
 
 
+def test_ik_of_a_subset_with_its_streams_is_the_batch_result(arm, chain, targets):
+    """Rows solved with their indices in a batch as streams get the batch's results, restarts
+    included (the rows with the most restarts are in the subset)."""
+    _, T = targets
+    mid = 0.5 * (arm.limits.lower + arm.limits.upper)
+    batch = chain.ik(T[:120], mid, seed=3)
+    rows = np.r_[np.argsort(-batch.restarts)[:10], [7, 50, 99]]
+    assert batch.restarts[rows].max() > 0
+    subset = chain.ik(T[rows], mid, seed=3, streams=rows)
+    for name in ("q", "success", "pos_err_m", "rot_err_rad", "iterations", "restarts"):
+        np.testing.assert_array_equal(getattr(subset, name), getattr(batch, name)[rows])
+    # Without them, the rows draw other restarts.
+    other = chain.ik(T[rows], mid, seed=3)
+    assert not np.array_equal(other.q, batch.q[rows])
+
+
 def test_ik_on_openmp_threads_gives_the_serial_result(arm, chain, targets):
     """Each target is solved alone from its own random stream: the thread count changes nothing."""
     _, T = targets
@@ -473,6 +489,12 @@ def test_bad_ik_and_search_arguments_raise_value_error(arm, chain):
         chain.search(T, arm.q_prefer, refine_steps=1.5)
     with pytest.raises(ValueError, match="threads"):
         chain.ik(T, arm.q_prefer, threads=-1)
+    with pytest.raises(ValueError, match=r"streams must be \(2,\), got \(3,\)"):
+        chain.ik(np.stack([T, T]), arm.q_prefer, streams=np.arange(3))
+    with pytest.raises(ValueError, match="streams must be >= 0"):
+        chain.ik(np.stack([T, T]), arm.q_prefer, streams=np.array([0, -1]))
+    with pytest.raises(ValueError, match="streams must hold integers"):
+        chain.ik(np.stack([T, T]), arm.q_prefer, streams=np.array([0.0, 1.0]))
 
 
 def test_binding_checks_dtype_shape_and_values(arm):

@@ -118,6 +118,25 @@ void check_k(double k) {
     throw py::value_error("k must be finite and > 0, got " + std::to_string(k));
 }
 
+// None -> empty (each target's index); else (n,) integers >= 0.
+std::vector<std::uint64_t> checked_streams(const py::object& obj, py::ssize_t n) {
+  if (obj.is_none()) return {};
+  if (!py::isinstance<py::array>(obj))
+    throw py::value_error("streams must be a numpy integer array of shape (N,) or None");
+  auto arr = py::reinterpret_borrow<py::array>(obj);
+  if (arr.ndim() != 1 || arr.shape(0) != n)
+    throw py::value_error("streams must be (" + std::to_string(n) + ",), got " + shape_text(arr));
+  if (arr.dtype().kind() != 'i' && arr.dtype().kind() != 'u')
+    throw py::value_error("streams must hold integers");
+  auto values = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>::ensure(arr);
+  std::vector<std::uint64_t> out(static_cast<std::size_t>(n));
+  for (py::ssize_t i = 0; i < n; ++i) {
+    if (values.at(i) < 0) throw py::value_error("streams must be >= 0");
+    out[i] = static_cast<std::uint64_t>(values.at(i));
+  }
+  return out;
+}
+
 void check_options(const kin::IkOptions& o) {
   auto positive = [](double v, const char* name) {
     if (!std::isfinite(v) || v <= 0.0) {
@@ -493,7 +512,7 @@ void define_kinematics(py::module_& m) {
       .def(
           "ik",
           [](const kin::ArmChain& c, const py::object& T_obj, const py::object& seeds_obj,
-             const kin::IkOptions& options) {
+             const kin::IkOptions& options, const py::object& streams_obj) {
             check_options(options);
             const Array T = checked(T_obj, "T_targets", {-1, 4, 4});
             check_rigid(T, "T_targets");
@@ -502,11 +521,15 @@ void define_kinematics(py::module_& m) {
               throw py::value_error("q_seed must be (1, 7) or (" + std::to_string(T.shape(0)) +
                                     ", 7), got " + shape_text(S));
             }
+            const std::vector<std::uint64_t> streams = checked_streams(streams_obj, T.shape(0));
             py::gil_scoped_release release;
-            return c.ik_batch(pose_map(T), config_map(S), options);
+            return c.ik_batch(pose_map(T), config_map(S), options,
+                              streams.empty() ? nullptr : streams.data());
           },
           py::arg("T_targets"), py::arg("q_seed"), py::arg("options"),
-          "Damped-least-squares IK for T_targets (N, 4, 4) from q_seed (N, 7) or (1, 7).")
+          py::arg("streams") = py::none(),
+          "Damped-least-squares IK for T_targets (N, 4, 4) from q_seed (N, 7) or (1, 7); "
+          "streams (N,) int64 >= 0: each target's random stream (None: its index).")
       .def(
           "search",
           [](const kin::ArmChain& c, const py::object& T_obj, const py::object& seed_obj,

@@ -272,6 +272,7 @@ class ArmChain:
         restarts: int = DEFAULT_IK_RESTARTS,
         seed: int = 0,
         threads: int = 1,
+        streams=None,
     ) -> IkBatchResult:
         """Damped-least-squares IK of the end-effector for every target, in one call.
 
@@ -292,13 +293,21 @@ class ArmChain:
         seed : seed of the restarts; the same seed gives the same result.
         threads : OpenMP threads over the targets (0: all cores); each target is solved alone
             from its own random stream, so any count gives the same result.
+        streams : (N,) integers >= 0, the random stream of each target's restarts; default its
+            index in the batch. Rows of a batch solved with their indices in it get the
+            batch's results (a later check on the survivors of an earlier one).
         """
         T = _poses(T_targets, "T_targets")
         seeds, _ = _configs(q_seed, "q_seed")
         if seeds.shape[0] not in (1, T.shape[0]):
             raise InputError(f"q_seed must be (7,) or ({T.shape[0]}, 7), got {seeds.shape}")
         options = self._ik_options(tol_pos_m, tol_rot_rad, max_iters, restarts, seed, threads)
-        r = _kernel(self._chain.ik, T, seeds, options)
+        if streams is not None:
+            streams = np.asarray(streams)
+            if streams.dtype.kind not in "iu":
+                raise InputError(f"streams must hold integers, got dtype {streams.dtype}")
+            streams = streams.astype(np.int64)
+        r = _kernel(self._chain.ik, T, seeds, options, streams)
         return IkBatchResult(r.q, r.success, r.pos_err_m, r.rot_err_rad, r.iterations, r.restarts)
 
     def search(
