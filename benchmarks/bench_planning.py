@@ -1,11 +1,13 @@
 """Session start-up: perception and grasp selection of the default scene (three bottles, seed 0),
 and the re-selection of one object, with the planner's fast path against the tick-by-tick
-reference planner of ``tests/test_planning_fast_path.py`` in the same run.
+reference planner of ``tests/test_planning_fast_path.py`` in the same run; the approach check
+of one object, the C++ cell check against coal for every box.
 
 Run: python -m pytest benchmarks/bench_planning.py --benchmark-only
 
 Compare ``test_plan_default_scene[fast]`` with ``[reference]`` (the ratio; the machine is shared);
-``extra_info`` holds the planner's own split (compensation, candidates, selection [ms]).
+``extra_info`` holds the planner's own split (compensation, candidates, selection [ms]). Against
+an earlier commit's planner, ``benchmarks/ab_startup.py`` times both trees alternately.
 """
 
 import sys
@@ -98,3 +100,56 @@ def test_per_tick_ik_rollout(benchmark, arm, path):
 
     q = benchmark(cpp_track if path == "cpp_track" else python_steps)
     benchmark.extra_info["position_error_m"] = float(np.linalg.norm(arm.fk(q)[:3, 3] - T[:3, 3]))
+
+
+@pytest.mark.parametrize("path", ["cells", "coal"])
+def test_approach_check_one_object(benchmark, arm, scene, path):
+    """The approach check of object 2's side grasps against its neighbours: the C++ cell check
+    (coal only for hands within its margin of touching) against coal for every hand's every box.
+    Both give the same verdicts (asserted)."""
+    import coal
+
+    from sharedgrasp.grasping.collision import HandCollisionChecker
+    from sharedgrasp.grasping.gripper import load_gripper
+
+    captured = {}
+    original = HandCollisionChecker.check
+
+    def spy(self, T, points, **kwargs):
+        captured.setdefault("calls", []).append((np.array(T), np.array(points)))
+        return original(self, T, points, **kwargs)
+
+    HandCollisionChecker.check = spy
+    try:
+        planner = GraspPlanner(arm, scene["config"])
+        planner.plan(scene["points"], scene["colors"], **scene["kwargs"])
+    finally:
+        HandCollisionChecker.check = original
+    calls = captured["calls"][3:6]  # object 2 against each of the other clouds
+    checker = HandCollisionChecker(load_gripper(), planner.config.candidates.octree_resolution_m)
+
+    def coal_every_box():
+        out = []
+        req, res, identity = coal.CollisionRequest(), coal.CollisionResult(), coal.Transform3s()
+        for T, points in calls:
+            octree = coal.makeOctree(points, checker.resolution)
+            hit = np.zeros(len(T), dtype=bool)
+            for k, T_k in enumerate(T):
+                for geom, tf in zip(checker._coal_boxes, checker._box_transforms(T_k), strict=True):
+                    res.clear()
+                    if coal.collide(geom, tf, octree, identity, req, res):
+                        hit[k] = True
+                        break
+            out.append(hit)
+        return out
+
+    def cells():
+        return [checker.check(T, points).object_hit for T, points in calls]
+
+    hits = benchmark.pedantic(cells if path == "cells" else coal_every_box, rounds=3, iterations=1)
+    reference = cells() if path == "coal" else coal_every_box()
+    for a, b in zip(hits, reference, strict=True):
+        np.testing.assert_array_equal(a, b)
+    benchmark.extra_info.update(
+        hands=int(sum(len(T) for T, _ in calls)), hits=int(sum(h.sum() for h in hits))
+    )
