@@ -4,6 +4,12 @@ The step the shared controller needs before it can assist: every object seen by 
 depth camera gets a number (left to right as the operator sees them: decreasing base-frame y)
 and, if any, its best feasible grasp. With ``compensate=False`` the grasps come from the raw,
 single-view clouds (the paper's "without compensation" baseline, Fig. 3a).
+
+The per-candidate checks run in the C++ kernels in batches (hand search and cell checks, IK and
+search over OpenMP threads; the per-tick rollouts in rank order until enough grasps are found).
+The default scene's plan took 1117 ms against 1464 ms at 449a426 on the shared 2-core machine
+under load, with the same grasps: ``python benchmarks/ab_startup.py --old <checkout>``
+(``docs/assistance.md``, "How long the selection takes").
 """
 
 from __future__ import annotations
@@ -329,8 +335,10 @@ class GraspPlanner:
         that fits its bottle can still brush the neighbour on the way in and knock it over.
 
         Each object is checked on its own: its octree's cells are those of the union's that hold
-        its points (the cells lie on one grid), so the verdict is the same, and the bounding-box
-        pre-filter of one bottle leaves far fewer hands for coal than that of the whole row.
+        its points (the cells lie on one grid), so the verdict is the same, and the cells one
+        bottle's boxes are compared with are far fewer than those of the whole row. The hand
+        checker settles every pose in C++ and asks coal only about hands within its margin of
+        touching a cell (:class:`~sharedgrasp.grasping.collision.HandCollisionChecker`).
         """
         clouds = [others_base] if isinstance(others_base, np.ndarray) else list(others_base)
         clouds = [c for c in clouds if len(c)]
