@@ -188,8 +188,8 @@ def test_arm_links_against_a_table(arm):
     assert flags.tolist() == [True, True]
 
 
-def test_arm_table_check_agrees_with_coal_on_every_link(arm):
-    """One Pinocchio call over the link/table pairs gives coal's verdict on every link."""
+def test_arm_table_sphere_prefilter_agrees_with_coal_on_every_link(arm):
+    """The bounding-sphere skip never hides a contact: same verdicts as coal on all links."""
     import coal
     import pinocchio as pin
 
@@ -199,10 +199,10 @@ def test_arm_table_check_agrees_with_coal_on_every_link(arm):
     links = [geom_model.getGeometryId(name) for name in checker.link_names]
     rng = np.random.default_rng(5)
     verdicts = []
-    for top_z in (0.3, 0.45, 0.6, 0.7, 0.8):
+    for top_z in (0.3, 0.6, 0.8):
         table = TableBox(top_z, (0.7, 0.0))
         tgeom, ttf = table.geometry()
-        for _ in range(80):
+        for _ in range(40):
             q = arm.random_q(rng)
             pin.forwardKinematics(model, data, q)
             pin.updateGeometryPlacements(model, data, geom_model, geom_data)

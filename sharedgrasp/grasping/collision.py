@@ -177,8 +177,8 @@ class ArmTableChecker:
 
     The link geometry is the URDF's collision geometry (Pinocchio ``buildGeomFromUrdf``) of the
     links moved by the arm joints (arm links, gripper, fingers); torso, base and head do not move
-    with the arm and are not checked. The links and the table make one Pinocchio geometry model
-    with a pair per link, so a configuration is checked in one C++ call.
+    with the arm and are not checked. A link whose bounding sphere lies wholly above the table
+    top cannot touch the table (the box lies below its top face) and skips the coal call.
     """
 
     def __init__(self, arm: ArmModel, urdf_path: str | Path | None = None):
@@ -190,33 +190,41 @@ class ArmTableChecker:
         self._ids = [
             i for i, g in enumerate(self.geom_model.geometryObjects) if g.parentJoint >= first_arm_joint
         ]
+        self._geoms = [self.geom_model.geometryObjects[i].geometry for i in self._ids]
+        for g in self._geoms:
+            g.computeLocalAABB()
+        # Bounding sphere of each link in its geometry frame: centre (L, 3) and radius (L,) [m].
+        self._sphere_center = np.array([np.asarray(g.aabb_center, dtype=float) for g in self._geoms])
+        self._sphere_radius = np.array([float(g.aabb_radius) for g in self._geoms])
         self._data = arm.model.createData()
-        self._table_geometry: tuple[TableBox, pin.GeometryModel, pin.GeometryData] | None = None
+        self._table_geometry: tuple[TableBox, coal.Box, coal.Transform3s] | None = None
 
     @property
     def link_names(self) -> list[str]:
         return [self.geom_model.geometryObjects[i].name for i in self._ids]
 
     def collides(self, q: np.ndarray, table: TableBox) -> bool:
-        """True if any arm link at configuration ``q`` (7,) [rad] intersects ``table``: one C++
-        call (Pinocchio's ``computeCollisions`` over the link/table pairs, coal's narrow phase
-        for each, as ``coal.collide`` on every link; tests/test_collision.py compares them)."""
+        """True if any arm link at configuration ``q`` (7,) [rad] intersects ``table``."""
         q = self.arm.check_q(q)
-        geom_model, geom_data = self._table_pairs(table)
-        return bool(pin.computeCollisions(self.arm.model, self._data, geom_model, geom_data, q, True))
+        pin.forwardKinematics(self.arm.model, self._data, q)
+        pin.updateGeometryPlacements(self.arm.model, self._data, self.geom_model, self.geom_data)
+        tgeom, ttf = self._table(table)
+        req, res = coal.CollisionRequest(), coal.CollisionResult()
+        for i, geom, c, r in zip(
+            self._ids, self._geoms, self._sphere_center, self._sphere_radius, strict=True
+        ):
+            M = self.geom_data.oMg[i]
+            if (M.rotation[2] @ c) + M.translation[2] - r > table.top_z:
+                continue
+            res.clear()
+            if coal.collide(geom, coal.Transform3s(M.rotation, M.translation), tgeom, ttf, req, res):
+                return True
+        return False
 
-    def _table_pairs(self, table: TableBox) -> tuple[pin.GeometryModel, pin.GeometryData]:
-        """The arm's links and ``table`` as one geometry model with a collision pair per link,
-        built once per table."""
+    def _table(self, table: TableBox) -> tuple[coal.Box, coal.Transform3s]:
+        """The table's coal geometry, built once per table."""
         if self._table_geometry is None or self._table_geometry[0] != table:
-            box, tf = table.geometry()
-            model = pin.GeometryModel()
-            links = [model.addGeometryObject(self.geom_model.geometryObjects[i]) for i in self._ids]
-            placement = pin.SE3(np.asarray(tf.getRotation()), np.asarray(tf.getTranslation()))
-            top = model.addGeometryObject(pin.GeometryObject("table", 0, placement, box))
-            for i in links:
-                model.addCollisionPair(pin.CollisionPair(i, top))
-            self._table_geometry = (table, model, model.createData())
+            self._table_geometry = (table, *table.geometry())
         return self._table_geometry[1], self._table_geometry[2]
 
     def collides_many(self, Q: np.ndarray, table: TableBox) -> np.ndarray:
