@@ -7,7 +7,7 @@ single-view clouds (the paper's "without compensation" baseline, Fig. 3a).
 
 The per-candidate checks run in the C++ kernels in batches (hand search and cell checks, IK and
 search over OpenMP threads; the per-tick rollouts in rank order until enough grasps are found).
-The default scene's plan took 1117 ms against 1464 ms at 449a426 on the shared 2-core machine
+The default scene's plan took 1130 ms against 1529 ms at 449a426 on the shared 2-core machine
 under load, with the same grasps: ``python benchmarks/ab_startup.py --old <checkout>``
 (``docs/assistance.md``, "How long the selection takes").
 """
