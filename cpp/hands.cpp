@@ -8,6 +8,7 @@
 #include "hands.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -135,7 +136,9 @@ struct HandCoords {
 
 // Fills h with the slab in the hand's frame and returns the middle of what lies across the
 // hand's path (GPD's finger placement along the closing axis).
-float to_hand_frame(const Slab& s, const Eigen::Matrix3d& R, const Thresholds& th, HandCoords* h) {
+float to_hand_frame(const Slab& s, const Eigen::Matrix3d& R, const Thresholds& th_in,
+                    HandCoords* h) {
+  const Thresholds th = th_in;  // a local copy: its fields stay in registers in the loops
   const std::size_t m = s.size(), f = s.fingers;
   h->x.resize(m);
   h->y.resize(m);
@@ -163,20 +166,21 @@ float to_hand_frame(const Slab& s, const Eigen::Matrix3d& R, const Thresholds& t
 }
 
 // Slide from far behind until the palm front or a finger tip touches a point (inf: nothing).
-float slide(const HandCoords& h, const Slab& s, float y0, const Thresholds& th) {
+float slide(const HandCoords& h, const Slab& s, float y0, const Thresholds& th_in) {
+  const Thresholds th = th_in;
   float sl = kInf;
   const float *x = h.x.data(), *y = h.y.data(), *z = s.z.data();
   const std::size_t f = s.fingers, m = s.size();
 #pragma omp simd reduction(min : sl)
   for (std::size_t i = 0; i < f; ++i) {
     const float ay = std::abs(y[i] - y0);
-    const bool finger = ay > th.inner_clear && ay < th.outer_clear;
+    const bool finger = (ay > th.inner_clear) & (ay < th.outer_clear);
     const bool palm = ay < th.palm_y_clear;
     sl = std::min(sl, finger ? x[i] - th.slide_tip : (palm ? x[i] - th.slide_palm : kInf));
   }
 #pragma omp simd reduction(min : sl)
   for (std::size_t i = f; i < m; ++i) {
-    const bool palm = std::abs(y[i] - y0) < th.palm_y_clear && std::abs(z[i]) < th.palm_z_clear;
+    const bool palm = (std::abs(y[i] - y0) < th.palm_y_clear) & (std::abs(z[i]) < th.palm_z_clear);
     sl = std::min(sl, palm ? x[i] - th.slide_palm : kInf);
   }
   return sl;
@@ -189,7 +193,8 @@ struct Closing {
 };
 
 Closing closing_region(const HandCoords& h, const Slab& s, float y0, float slide_m,
-                       const Thresholds& th) {
+                       const Thresholds& th_in) {
+  const Thresholds th = th_in;
   int count = 0;
   float lo = kInf, hi = -kInf, obs_lo = kInf, obs_hi = -kInf;
   const float *x = h.x.data(), *y = h.y.data(), *z = s.z.data(), *obs = s.observed.data();
@@ -197,9 +202,9 @@ Closing closing_region(const HandCoords& h, const Slab& s, float y0, float slide
 #pragma omp simd reduction(+ : count) reduction(min : lo, obs_lo) reduction(max : hi, obs_hi)
   for (std::size_t i = 0; i < f; ++i) {
     const float xr = x[i] - slide_m, ys = y[i] - y0;
-    const bool in = xr > th.palm_front && xr < th.tip && std::abs(ys) < th.inner_clear &&
-                    std::abs(z[i]) < th.finger_z;
-    const bool seen = in && obs[i] > 0.0f;
+    const bool in = (xr > th.palm_front) & (xr < th.tip) & (std::abs(ys) < th.inner_clear) &
+                    (std::abs(z[i]) < th.finger_z);
+    const bool seen = in & (obs[i] > 0.0f);
     count += in ? 1 : 0;
     lo = std::min(lo, in ? ys : kInf);
     hi = std::max(hi, in ? ys : -kInf);
@@ -218,7 +223,8 @@ struct Support {
 // points in the band next to each jaw (one pass; the support counts only for a clear hand).
 Support clear_and_support(const HandCoords& h, const Slab& s, const Eigen::Vector3d& closing_axis,
                           float y0, float slide_m, float yc, const Closing& c,
-                          const Thresholds& th) {
+                          const Thresholds& th_in) {
+  const Thresholds th = th_in;
   const float cx = static_cast<float>(closing_axis[0]), cy = static_cast<float>(closing_axis[1]),
               cz = static_cast<float>(closing_axis[2]);
   const float left_edge = c.obs_hi - th.extremal, right_edge = c.obs_lo + th.extremal;
@@ -230,23 +236,23 @@ Support clear_and_support(const HandCoords& h, const Slab& s, const Eigen::Vecto
   for (std::size_t i = 0; i < f; ++i) {
     const float xr = x[i] - slide_m, ys = y[i] - y0, az = std::abs(z[i]);
     const float yy = ys + y0, yr = std::abs(yy - yc);
-    const bool finger =
-        xr > th.finger_x0_clear && xr < th.tip_hit && yr > th.inner_clear && yr < th.outer_clear;
-    const bool palm = yr < th.palm_y_clear && xr > th.palm_back_clear && xr < th.palm_front_hit;
-    hits += (finger || palm) ? 1 : 0;
-    const bool in = obs[i] > 0.0f && xr > th.palm_front && xr < th.tip &&
-                    std::abs(ys) < th.inner_clear && az < th.finger_z;
+    const bool finger = (xr > th.finger_x0_clear) & (xr < th.tip_hit) & (yr > th.inner_clear) &
+                        (yr < th.outer_clear);
+    const bool palm = (yr < th.palm_y_clear) & (xr > th.palm_back_clear) & (xr < th.palm_front_hit);
+    hits += (finger | palm) ? 1 : 0;
+    const bool in = (obs[i] > 0.0f) & (xr > th.palm_front) & (xr < th.tip) &
+                    (std::abs(ys) < th.inner_clear) & (az < th.finger_z);
     const float n_closing = cx * nx[i] + cy * ny[i] + cz * nz[i];
-    const bool left = in && yy > left_edge, right = in && yy < right_edge;
+    const bool left = in & (yy > left_edge), right = in & (yy < right_edge);
     total += (left ? 1 : 0) + (right ? 1 : 0);
-    left_ok += (left && n_closing > th.cos_cone) ? 1 : 0;
-    right_ok += (right && -n_closing > th.cos_cone) ? 1 : 0;
+    left_ok += (left & (n_closing > th.cos_cone)) ? 1 : 0;
+    right_ok += (right & (-n_closing > th.cos_cone)) ? 1 : 0;
   }
 #pragma omp simd reduction(+ : hits)
   for (std::size_t i = f; i < m; ++i) {
     const float xr = x[i] - slide_m, yr = std::abs(y[i] - yc);
-    hits += (yr < th.palm_y_clear && std::abs(z[i]) < th.palm_z_clear && xr > th.palm_back_clear &&
-             xr < th.palm_front_hit)
+    hits += ((yr < th.palm_y_clear) & (std::abs(z[i]) < th.palm_z_clear) &
+             (xr > th.palm_back_clear) & (xr < th.palm_front_hit))
                 ? 1
                 : 0;
   }
@@ -332,6 +338,37 @@ void evaluate_hand(const Slab& slab, const HandCoords& hc, float y0, const Const
   reason = static_cast<int>(HandReason::kKept);
 }
 
+// What every sample's hands share.
+struct SearchContext {
+  const ConstPointsMap& points;
+  const std::uint8_t* observed;
+  const ConstPointsMap& normals;
+  const double* rotations;  // all hands' row-major 3x3 rotations
+  int orientations;
+  const AlignedBox* table;
+  const HandBoxes& boxes;
+  const Thresholds& th;
+  const HandSearchOptions& options;
+};
+
+// The hands of sample s: its slab gathered once, then every orientation on it. Built for AVX2
+// as well as for the baseline instruction set, the loader picking the one the CPU runs: the
+// same float operations (no fused multiply-add) in wider vectors, so the same hands anywhere.
+__attribute__((target_clones("avx2", "default"), flatten)) void evaluate_sample(
+    const SearchContext& c, const Eigen::Vector3d& o, Eigen::Index s, Slab* slab, HandCoords* hc,
+    HandSearchResult* out) {
+  const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R0(c.rotations +
+                                                                          9 * s * c.orientations);
+  gather_slab(c.points, c.observed, c.normals, o, R0.col(2), c.th, slab);
+  for (int k = 0; k < c.orientations; ++k) {
+    const Eigen::Index hand = s * c.orientations + k;
+    const Eigen::Matrix3d R =
+        Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.rotations + 9 * hand);
+    const float y0 = to_hand_frame(*slab, R, c.th, hc);
+    evaluate_hand(*slab, *hc, y0, c.points, o, R, c.table, c.boxes, c.th, c.options, hand, out);
+  }
+}
+
 }  // namespace
 
 void HandSearchOptions::validate() const {
@@ -383,6 +420,159 @@ bool boxes_overlap(const AlignedBox& a, const Eigen::Vector3d& c, const Eigen::M
   return true;
 }
 
+namespace {
+
+// The occupied cells of a cloud (integer cell indices), grouped by blocks of kBlock^3 cells so
+// that a box visits only the blocks its bounding box meets.
+constexpr int kBlock = 8;
+
+struct CellGrid {
+  double cell_m = 0.0;
+  Eigen::Vector3i key_lo = Eigen::Vector3i::Zero();  // the smallest cell index on each axis
+  Eigen::Vector3i blocks = Eigen::Vector3i::Zero();  // blocks along each axis
+  std::vector<int> start;                            // CSR offsets into keys, per block
+  std::vector<Eigen::Vector3i> keys;                 // occupied cells, block by block
+
+  int block_of(const Eigen::Vector3i& key) const {
+    const Eigen::Vector3i b = (key - key_lo) / kBlock;
+    return (b[0] * blocks[1] + b[1]) * blocks[2] + b[2];
+  }
+};
+
+// floor(x) as an int, clamped far outside any cloud's cells (no overflow for a distant box).
+int cell_index(double x) { return static_cast<int>(std::clamp(std::floor(x), -1e9, 1e9)); }
+
+// Cells as coal's makeOctree fills them: each coordinate cast to float, then octomap's
+// floor(coordinate * (1 / resolution)).
+CellGrid occupied_cells(const ConstPointsMap& points, double cell_m) {
+  CellGrid g;
+  g.cell_m = cell_m;
+  const double factor = 1.0 / cell_m;
+  std::vector<std::array<int, 3>> keys(static_cast<std::size_t>(points.rows()));
+  for (Eigen::Index i = 0; i < points.rows(); ++i)
+    for (int a = 0; a < 3; ++a)
+      keys[i][a] = cell_index(factor * static_cast<double>(static_cast<float>(points(i, a))));
+  std::sort(keys.begin(), keys.end());
+  keys.erase(std::unique(keys.begin(), keys.end()), keys.end());
+  if (keys.empty()) return g;
+  Eigen::Vector3i lo = Eigen::Vector3i::Constant(std::numeric_limits<int>::max());
+  Eigen::Vector3i hi = Eigen::Vector3i::Constant(std::numeric_limits<int>::min());
+  for (const auto& k : keys)
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], k[a]);
+      hi[a] = std::max(hi[a], k[a]);
+    }
+  g.key_lo = lo;
+  g.blocks = (hi - lo) / kBlock + Eigen::Vector3i::Ones();
+  const int n_blocks = g.blocks.prod();
+  g.start.assign(static_cast<std::size_t>(n_blocks) + 1, 0);
+  for (const auto& k : keys) ++g.start[g.block_of({k[0], k[1], k[2]}) + 1];
+  for (int b = 0; b < n_blocks; ++b) g.start[b + 1] += g.start[b];
+  g.keys.resize(keys.size());
+  std::vector<int> fill(g.start.begin(), g.start.end() - 1);
+  for (const auto& k : keys) g.keys[fill[g.block_of({k[0], k[1], k[2]})]++] = {k[0], k[1], k[2]};
+  return g;
+}
+
+// A cell (axis-aligned) against an oriented box (centre c, axes the columns of R, half
+// extents h) on the 15 separating axes, each gap and overlap measured in metres along its unit
+// axis: clear if some axis separates them by more than margin_m, a hit if every axis overlaps
+// by more than margin_m (the penetration depth of two boxes is attained on one of these axes),
+// else undecided. Edge pairs that are parallel give no axis.
+CellVerdict classify_cell(const AlignedBox& a, const Eigen::Vector3d& c, const Eigen::Matrix3d& R,
+                          const Eigen::Matrix3d& absR, const Eigen::Vector3d& h, double margin_m) {
+  const Eigen::Vector3d ha = 0.5 * (a.upper - a.lower);
+  const Eigen::Vector3d t = c - 0.5 * (a.upper + a.lower);
+  double depth = std::numeric_limits<double>::infinity();
+  // false when the axis separates them by more than the margin
+  auto overlaps = [&](double distance, double radius, double length) {
+    if (length < 1e-9) return true;
+    const double overlap = (radius - distance) / length;
+    depth = std::min(depth, overlap);
+    return overlap >= -margin_m;
+  };
+  for (int i = 0; i < 3; ++i)
+    if (!overlaps(std::abs(t[i]), ha[i] + absR.row(i).dot(h), 1.0)) return CellVerdict::kClear;
+  for (int j = 0; j < 3; ++j)
+    if (!overlaps(std::abs(R.col(j).dot(t)), absR.col(j).dot(ha) + h[j], 1.0))
+      return CellVerdict::kClear;
+  for (int i = 0; i < 3; ++i) {
+    const int i1 = (i + 1) % 3, i2 = (i + 2) % 3;
+    for (int j = 0; j < 3; ++j) {
+      const int j1 = (j + 1) % 3, j2 = (j + 2) % 3;
+      const double ra = ha[i1] * absR(i2, j) + ha[i2] * absR(i1, j);
+      const double rb = h[j1] * absR(i, j2) + h[j2] * absR(i, j1);
+      const double length = std::hypot(R(i1, j), R(i2, j));
+      if (!overlaps(std::abs(t[i2] * R(i1, j) - t[i1] * R(i2, j)), ra + rb, length))
+        return CellVerdict::kClear;
+    }
+  }
+  return depth > margin_m ? CellVerdict::kHit : CellVerdict::kUndecided;
+}
+
+// One box at (c, R) against the grid: the worst verdict over the cells its bounding box meets.
+CellVerdict box_verdict(const CellGrid& g, const Eigen::Vector3d& c, const Eigen::Matrix3d& R,
+                        const Eigen::Vector3d& h, double margin_m) {
+  const Eigen::Matrix3d absR = R.cwiseAbs();
+  const Eigen::Vector3d reach = absR * h + Eigen::Vector3d::Constant(margin_m);
+  Eigen::Vector3i k_lo, k_hi, b_lo, b_hi;
+  for (int a = 0; a < 3; ++a) {  // cells [k r, (k + 1) r] that can meet [c - reach, c + reach]
+    k_lo[a] = cell_index((c[a] - reach[a]) / g.cell_m) - 1;
+    k_hi[a] = cell_index((c[a] + reach[a]) / g.cell_m) + 1;
+    b_lo[a] = std::max(0, (std::max(k_lo[a], g.key_lo[a]) - g.key_lo[a]) / kBlock);
+    b_hi[a] = std::min(g.blocks[a] - 1, (k_hi[a] - g.key_lo[a]) / kBlock);
+    if (k_hi[a] < g.key_lo[a] || b_lo[a] > b_hi[a]) return CellVerdict::kClear;
+  }
+  CellVerdict worst = CellVerdict::kClear;
+  for (int bx = b_lo[0]; bx <= b_hi[0]; ++bx)
+    for (int by = b_lo[1]; by <= b_hi[1]; ++by)
+      for (int bz = b_lo[2]; bz <= b_hi[2]; ++bz) {
+        const int b = (bx * g.blocks[1] + by) * g.blocks[2] + bz;
+        for (int i = g.start[b]; i < g.start[b + 1]; ++i) {
+          const Eigen::Vector3i& k = g.keys[i];
+          if ((k.array() < k_lo.array()).any() || (k.array() > k_hi.array()).any()) continue;
+          const AlignedBox cell{k.cast<double>() * g.cell_m,
+                                (k + Eigen::Vector3i::Ones()).cast<double>() * g.cell_m};
+          const CellVerdict v = classify_cell(cell, c, R, absR, h, margin_m);
+          if (v == CellVerdict::kHit) return v;
+          if (v == CellVerdict::kUndecided) worst = v;
+        }
+      }
+  return worst;
+}
+
+}  // namespace
+
+std::vector<CellVerdict> hand_cell_verdicts(const ConstPointsMap& points, const double* poses,
+                                            Eigen::Index n_poses,
+                                            const std::vector<GraspFrameBox>& boxes, double cell_m,
+                                            double margin_m, int threads) {
+  require(std::isfinite(cell_m) && cell_m > 0.0, "cell_m must be finite and > 0");
+  require(std::isfinite(margin_m) && margin_m >= 0.0, "margin_m must be finite and >= 0");
+  require(threads >= 0, "threads must be >= 0 (0: all cores)");
+  std::vector<CellVerdict> out(static_cast<std::size_t>(n_poses), CellVerdict::kClear);
+  const CellGrid grid = occupied_cells(points, cell_m);
+  if (grid.keys.empty()) return out;
+#pragma omp parallel for schedule(dynamic, 16) \
+    num_threads(threads > 0 ? threads : omp_get_max_threads())
+  for (Eigen::Index k = 0; k < n_poses; ++k) {
+    const Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> T(poses + 16 * k);
+    const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+    const Eigen::Vector3d p = T.topRightCorner<3, 1>();
+    CellVerdict worst = CellVerdict::kClear;
+    for (const GraspFrameBox& b : boxes) {
+      const CellVerdict v = box_verdict(grid, p + R * b.center, R, b.half, margin_m);
+      if (v == CellVerdict::kHit) {
+        worst = v;
+        break;
+      }
+      if (v == CellVerdict::kUndecided) worst = v;
+    }
+    out[static_cast<std::size_t>(k)] = worst;
+  }
+  return out;
+}
+
 HandSearchResult search_hands(const ConstPointsMap& points, const std::uint8_t* observed,
                               const ConstPointsMap& normals, const ConstPointsMap& origins,
                               const double* rotations, int orientations, const AlignedBox* table,
@@ -395,24 +585,15 @@ HandSearchResult search_hands(const ConstPointsMap& points, const std::uint8_t* 
   out.width.assign(static_cast<std::size_t>(H), 0.0);
   out.score.assign(static_cast<std::size_t>(H), 0.0);
   out.reason.assign(static_cast<std::size_t>(H), static_cast<int>(HandReason::kEmptyClosingRegion));
+  const SearchContext context{points, observed, normals, rotations, orientations,
+                              table,  boxes,    th,      options};
 #pragma omp parallel num_threads(options.threads > 0 ? options.threads : omp_get_max_threads())
   {
     Slab slab;
     HandCoords hc;
 #pragma omp for schedule(dynamic, 4)
-    for (Eigen::Index s = 0; s < S; ++s) {
-      const Eigen::Vector3d o = origins.row(s).transpose();
-      const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R0(rotations +
-                                                                              9 * s * orientations);
-      gather_slab(points, observed, normals, o, R0.col(2), th, &slab);
-      for (int k = 0; k < orientations; ++k) {
-        const Eigen::Index hand = s * orientations + k;
-        const Eigen::Matrix3d R =
-            Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(rotations + 9 * hand);
-        const float y0 = to_hand_frame(slab, R, th, &hc);
-        evaluate_hand(slab, hc, y0, points, o, R, table, boxes, th, options, hand, &out);
-      }
-    }
+    for (Eigen::Index s = 0; s < S; ++s)
+      evaluate_sample(context, origins.row(s).transpose(), s, &slab, &hc, &out);
   }
   return out;
 }

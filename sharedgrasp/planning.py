@@ -4,6 +4,12 @@ The step the shared controller needs before it can assist: every object seen by 
 depth camera gets a number (left to right as the operator sees them: decreasing base-frame y)
 and, if any, its best feasible grasp. With ``compensate=False`` the grasps come from the raw,
 single-view clouds (the paper's "without compensation" baseline, Fig. 3a).
+
+The per-candidate checks run in the C++ kernels in batches (hand search and cell checks, IK and
+search over OpenMP threads; the per-tick rollouts in rank order until enough grasps are found).
+The default scene's plan took 1130 ms against 1529 ms at 449a426 on the shared 2-core machine
+under load, with the same grasps: ``python benchmarks/ab_startup.py --old <checkout>``
+(``docs/assistance.md``, "How long the selection takes").
 """
 
 from __future__ import annotations
@@ -34,6 +40,9 @@ log = logging.getLogger(__name__)
 # A pre-grasp configuration further than this from its grasp's, in any joint, is on another
 # branch of the self-motion: the straight way in (12 cm) would swing the arm round [rad].
 BRANCH_JUMP_RAD = 0.6
+# Ranked grasps whose pre-grasp configurations are solved in one IK call: the first few ranks
+# usually give the grasp and its fallbacks, and the rest are never looked at.
+PREGRASP_BATCH = 8
 
 
 @dataclass(frozen=True)
@@ -46,8 +55,9 @@ class PlannerConfig:
     # per-tick IK: the selection solves IK from the current configuration and climbs C along
     # its self-motion (restarts=0), instead of searching the whole self-motion manifold as the
     # heatmap does (a far-away arm posture with a higher C is of no use if the arm must swing
-    # around to reach it).
-    selection: SelectionConfig = field(default_factory=lambda: SelectionConfig(restarts=0))
+    # around to reach it). The search and the planner's batched IK run on every core (threads=0):
+    # the candidates are solved independently, so the result is the same.
+    selection: SelectionConfig = field(default_factory=lambda: SelectionConfig(restarts=0, threads=0))
     # Pick-and-place of an upright bottle: the hand comes from the side, as in the paper's
     # Fig. 3 and 5 (grasps all around the object). A top-down grasp closes on the 3 cm cap and
     # must carry a 0.4 kg bottle by its neck; approaches steeper than this are not candidates.
@@ -156,33 +166,44 @@ class GraspPlanner:
         pre-grasp configuration: ``[(RankedGrasp, q_pregrasp), ...]``, best first; only the first
         ``limit`` ranks whose pre-grasp configuration exists and is collision-free are tried.
 
-        The pre-grasp configurations of every ranked grasp are solved in one batched C++ IK call,
-        each seeded with its grasp's configuration (so it lands on the grasp's branch), and checked
-        against the world; the per-tick simulation of the way in, the lift and the carries runs
-        only on those that pass, in rank order, until enough are found.
+        The pre-grasp configurations are solved by the batched C++ IK, each seeded with its grasp's
+        configuration (so it lands on the grasp's branch), in batches of ``PREGRASP_BATCH`` in rank
+        order as the loop reaches them (without restarts no solve draws a random number: the
+        batches change nothing), and checked against the world; the per-tick simulation of the
+        way in, the lift and the carries runs only on those that pass, in rank order, until
+        enough are found.
         """
         if not ranked:
             return []
-        offset = self.config.controller.pregrasp_offset_m
-        T_pre = np.stack([translate_along_approach(g.T_base_grasp, -offset) for g in ranked])
-        q_grasp = np.stack([g.q for g in ranked])
-        ik = self.selector.chain.ik(T_pre, q_grasp, restarts=0, seed=0)
         found, tried = [], 0
         for k, grasp in enumerate(ranked):
-            if not ik.success[k] or np.max(np.abs(ik.q[k] - q_grasp[k])) > BRANCH_JUMP_RAD:
+            if k % PREGRASP_BATCH == 0:
+                q_grasp, q_pre, reached = self._pregrasp_batch(ranked[k : k + PREGRASP_BATCH])
+            j = k % PREGRASP_BATCH
+            if not reached[j] or np.max(np.abs(q_pre[j] - q_grasp[j])) > BRANCH_JUMP_RAD:
                 self._reject("pregrasp_ik")
                 continue
-            if world.in_collision(ik.q[k]):
+            if world.in_collision(q_pre[j]):
                 self._reject("pregrasp_collision")
                 continue
             tried += 1
-            if self._way_in_and_lift(ik.q[k], grasp.T_base_grasp, grasp.q, carries, world, obstacle):
-                found.append((grasp, ik.q[k].copy()))
+            if self._way_in_and_lift(q_pre[j], grasp.T_base_grasp, grasp.q, carries, world, obstacle):
+                found.append((grasp, q_pre[j].copy()))
                 if len(found) > self.config.fallbacks:
                     break
             if tried >= limit:
                 break
         return found
+
+    def _pregrasp_batch(self, ranked) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q_grasp (K, 7), q_pregrasp (K, 7), reached (K,)) of ranked grasps: the pre-grasp pose
+        ``pregrasp_offset_m`` back along each approach, solved from its grasp's configuration
+        without restarts [rad]."""
+        offset = self.config.controller.pregrasp_offset_m
+        T_pre = np.stack([translate_along_approach(g.T_base_grasp, -offset) for g in ranked])
+        q_grasp = np.stack([g.q for g in ranked])
+        ik = self.selector.chain.ik(T_pre, q_grasp, restarts=0, seed=0, threads=self.config.selection.threads)
+        return q_grasp, ik.q, np.asarray(ik.success, dtype=bool)
 
     def _way_in_and_lift(
         self, q_pre: np.ndarray, T_grasp: np.ndarray, q_grasp: np.ndarray, carries, world, obstacle: str
@@ -314,8 +335,10 @@ class GraspPlanner:
         that fits its bottle can still brush the neighbour on the way in and knock it over.
 
         Each object is checked on its own: its octree's cells are those of the union's that hold
-        its points (the cells lie on one grid), so the verdict is the same, and the bounding-box
-        pre-filter of one bottle leaves far fewer hands for coal than that of the whole row.
+        its points (the cells lie on one grid), so the verdict is the same, and the cells one
+        bottle's boxes are compared with are far fewer than those of the whole row. The hand
+        checker settles every pose in C++ and asks coal only about hands within its margin of
+        touching a cell (:class:`~sharedgrasp.grasping.collision.HandCollisionChecker`).
         """
         clouds = [others_base] if isinstance(others_base, np.ndarray) else list(others_base)
         clouds = [c for c in clouds if len(c)]
@@ -334,12 +357,22 @@ class GraspPlanner:
 
     def _placeable(self, T_grasp: np.ndarray, obj, p_base_drop: np.ndarray, q_seed: np.ndarray) -> np.ndarray:
         """The grasps whose place poses over every point of ``p_base_drop`` (3,) or (S, 3) the arm
-        reaches (batched C++ IK)."""
+        reaches (batched C++ IK).
+
+        Each drop point is solved only for the grasps that reached every earlier one, each with
+        its index among all the grasps as its random stream, so the verdicts are those of solving
+        every grasp at every point (an unreachable place pose spends the IK's whole budget)."""
         keep = np.ones(len(T_grasp), dtype=bool)
         for p_drop in np.atleast_2d(np.asarray(p_base_drop, dtype=float)):
-            T_place = T_grasp.copy()
+            left = np.flatnonzero(keep)
+            if not len(left):
+                break
+            T_place = T_grasp[left].copy()
             T_place[:, :3, 3] += p_drop - _object_base(obj)
-            keep &= np.asarray(self.selector.chain.ik(T_place, q_seed, seed=0).success, dtype=bool)
+            ik = self.selector.chain.ik(
+                T_place, q_seed, seed=0, threads=self.config.selection.threads, streams=left
+            )
+            keep[left] = np.asarray(ik.success, dtype=bool)
         return T_grasp[keep]
 
     def plan(
