@@ -121,12 +121,21 @@ def test_invariants_over_the_whole_run(sc_run):
     # the ~1.3 m/s peak of natural reaches) and 0.1 rad, including every state change but the
     # start of a planned joint motion, where the command becomes the arm's own commanded pose (the
     # IK may have lagged the blend); the joints themselves never jump (below).
+    # A release with the arm held off the command re-anchors the command onto the arm: that
+    # tick's command lands on the arm's pose instead.
     t = traj.column("t_s")
     starts = [k["t_s"] for k in result.summary["takeovers"] if k["ok"] and k["method"] != "interpolated"]
+    reanchored = [
+        e["t_s"] for e in result.summary["states_timeline"] if "re-anchored where the arm is" in e["reason"]
+    ]
     ok = np.ones(len(t) - 1, dtype=bool)
-    for t0 in starts:
+    for t0 in [*starts, *reanchored]:
         ok &= np.abs(t[1:] - (t0 + 0.01)) > 0.006
     assert np.linalg.norm(np.diff(p, axis=0), axis=1)[ok].max() < 0.025
+    p_arm = np.column_stack([traj.column(f"ee_actual_{a}_m") for a in "xyz"])
+    for t0 in reanchored:
+        k = int(np.argmin(np.abs(t - (t0 + 0.01))))
+        assert np.linalg.norm(p[k] - p_arm[k - 1]) < 0.01  # onto the arm, where it was held
     dots = np.abs(np.sum(q[1:] * q[:-1], axis=1)).clip(max=1.0)
     assert (2 * np.arccos(dots))[ok].max() < 0.1
     # Measured joints: the IK commands stay inside the limits (tests/test_ik.py); pybullet's
