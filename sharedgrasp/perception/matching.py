@@ -90,6 +90,26 @@ class MatchingConfig:
     # (the margin: a few times the Xtion's axial noise at 1 m, plus the scan voxel). A bottle's
     # scan then skips the mug, bowl, box, can, block and tool and their yaw searches.
     height_margin_m: float = 0.02
+    # The other side of the height gate: the top of an object standing on the table faces the
+    # head camera, so a template taller than the scan's top by more than this cannot be it (its
+    # base would be below the table; the support term scores it near zero anyway) [m].
+    taller_margin_m: float = 0.03
+    # Footprint gate: the scan's horizontal extent (its widest spread along the footprint's
+    # principal axis, 2nd to 98th percentile) is a lower bound of the object's; a template whose
+    # footprint diameter is smaller by more than this is not registered [m].
+    width_margin_m: float = 0.015
+    # Coarse yaw of an asymmetric template (no axis to start from): every 360/coarse_yaw_steps
+    # degrees about the support normal, the template's points that face the camera are centred
+    # on the scan's centroid and the pose is scored by the scan's distances to the template
+    # (subsampled at coarse_voxel_m, truncated at coarse_distance_m); the best coarse_starts
+    # yaws (at least coarse_separation_deg apart) are refined by the ICP kernel.
+    coarse_yaw_steps: int = 36
+    coarse_voxel_m: float = 0.01
+    coarse_distance_m: float = 0.015
+    coarse_candidates: int = 6
+    coarse_icp_schedule_m: tuple[float, ...] = (0.03, 0.015, 0.01)
+    coarse_starts: int = 2
+    coarse_separation_deg: float = 45.0
 
     def validate(self) -> None:
         for name in (
@@ -99,6 +119,10 @@ class MatchingConfig:
             "feature_voxel_m",
             "feature_radius_m",
             "height_margin_m",
+            "taller_margin_m",
+            "width_margin_m",
+            "coarse_voxel_m",
+            "coarse_distance_m",
         ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -108,6 +132,22 @@ class MatchingConfig:
             )
         if self.max_iterations < 1 or self.min_points < 10 or self.min_scan_voxels < 3:
             raise ConfigError("max_iterations must be >= 1, min_points >= 10 and min_scan_voxels >= 3")
+        if (
+            self.coarse_yaw_steps < 4
+            or not 1 <= self.coarse_starts <= self.coarse_candidates <= self.coarse_yaw_steps
+        ):
+            raise ConfigError(
+                "coarse_yaw_steps must be >= 4 and 1 <= coarse_starts <= coarse_candidates <= "
+                f"coarse_yaw_steps, got {self.coarse_starts}, {self.coarse_candidates}, {self.coarse_yaw_steps}"
+            )
+        if not self.coarse_icp_schedule_m or any(
+            not 0 < d <= 0.03 for d in self.coarse_icp_schedule_m
+        ):  # the ICP grid answers up to 3 cm
+            raise ConfigError(
+                f"coarse_icp_schedule_m must be distances in (0, 0.03] m, got {self.coarse_icp_schedule_m}"
+            )
+        if not 0.0 <= self.coarse_separation_deg < 180.0:
+            raise ConfigError(f"coarse_separation_deg must be in [0, 180), got {self.coarse_separation_deg}")
         for name in ("min_fitness", "min_score"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
@@ -175,6 +215,11 @@ class _PreparedTemplate:
     features: object | None = None  # open3d FPFH features (feature method only)
     feature_cloud: object | None = None
     _target: object | None = None
+    # Largest horizontal distance between two template points [m] (the footprint gate).
+    footprint_diameter_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.footprint_diameter_m = footprint_diameter_m(self.template.points_object[:, :2])
 
     @property
     def target(self):
@@ -220,6 +265,11 @@ class TemplateMatcher:
             )
             for coarse in (True, False)
         }  # fmt: skip
+        # The yaw sweep's starts, registered on the subsampled scan from a few centimetres off.
+        self._icp_sweep = kernels.icp_options(
+            method=cfg.icp_method, max_correspondence_m=cfg.coarse_icp_schedule_m[-1],
+            max_iterations=cfg.max_iterations, schedule=cfg.coarse_icp_schedule_m[:-1],
+        )  # fmt: skip
 
     # ---- public --------------------------------------------------------------------------
     def match(
@@ -258,35 +308,21 @@ class TemplateMatcher:
             return self._unmatched(
                 observed, None, (), t0, f"a tiny object ({size_mm:.0f} mm, {len(scan)} occupied voxels)"
             )
-        upright = (
-            None if plane_base is None or not self.config.upright else np.asarray(plane_base[:3], dtype=float)
-        )
-        try:
-            axis = estimate_axis(scan, self.config.axis, direction_base=upright)
-        except PerceptionError as exc:
-            log.debug("no axis from the cap (%s); coarse alignment from the centroid", exc)
-            axis = None
-        tried, top_m = self._tall_enough(scan, plane_base)
+        tried, reason = self._plausible(scan, plane_base)
         if not tried:
-            tallest = max(p.template.height_m for p in self._prepared)
-            return self._unmatched(
-                observed, axis, (), t0,
-                f"the object stands {100 * top_m:.1f} cm above the table, taller than every template "
-                f"(the tallest: {100 * tallest:.1f} cm)",
-            )  # fmt: skip
+            return self._unmatched(observed, None, (), t0, reason)
+        axis = None
+        if any(p.template.symmetric for p in tried):  # only a body of revolution starts from the axis
+            axis = self._axis(scan, plane_base)
         candidates = []
         for prepared in tried:
-            T_init = self._coarse(prepared, scan, axis, camera)
-            # The coarse ICP stages are needed only when the start is not the cap's axis.
-            coarse_stages = axis is None or self.config.method == "feature"
             if prepared.template.symmetric or self.config.method == "feature":
+                T_init = self._coarse(prepared, scan, axis, camera)
+                # The coarse ICP stages are needed only when the start is not the cap's axis.
+                coarse_stages = axis is None or self.config.method == "feature"
                 candidates.append(self._refine(prepared, scan, T_init, plane_base, coarse_stages))
-            else:  # any other shape: a coarse search over the yaw about the vertical, each refined
-                tries = [
-                    self._refine(prepared, scan, T_init @ _yaw(2 * np.pi * k / YAW_STEPS), plane_base, True)
-                    for k in range(YAW_STEPS)
-                ]
-                candidates.append(max(tries, key=lambda c: (c.score, -c.inlier_rmse_m)))
+            else:  # any other shape: the coarse yaw search, its best starts refined
+                candidates.append(self._yaw_search(prepared, scan, plane_base, camera))
         if axis is not None:
             candidates = [self._size_scored(c, axis) for c in candidates]
         ranked = sorted(candidates, key=lambda c: (c.score, -c.inlier_rmse_m), reverse=True)
@@ -313,15 +349,45 @@ class TemplateMatcher:
             ambiguous=margin < self.config.ambiguity_margin,
         )
 
-    def _tall_enough(self, scan: np.ndarray, plane_base: np.ndarray | None):
-        """The templates the scan may be (see ``MatchingConfig.height_margin_m``) and the scan's
-        top above the plane [m] (nan without a plane: every template is tried)."""
+    def _axis(self, scan: np.ndarray, plane_base: np.ndarray | None) -> AxisEstimate | None:
+        """The axis from the cap (along the support normal when there is a plane), or None."""
+        upright = (
+            None if plane_base is None or not self.config.upright else np.asarray(plane_base[:3], dtype=float)
+        )
+        try:
+            return estimate_axis(scan, self.config.axis, direction_base=upright)
+        except PerceptionError as exc:
+            log.debug("no axis from the cap (%s); coarse alignment from the centroid", exc)
+            return None
+
+    def _plausible(self, scan: np.ndarray, plane_base: np.ndarray | None) -> tuple[list, str]:
+        """The templates the scan may be, by its height and footprint (``MatchingConfig``:
+        ``height_margin_m``, ``taller_margin_m``, ``width_margin_m``), and why none when empty.
+        Without a plane every template is tried."""
         if plane_base is None:
-            return list(self._prepared), math.nan
-        plane = np.asarray(plane_base, dtype=float)
-        top_m = float(np.percentile(scan @ plane[:3] + plane[3], 99))
-        limit = top_m - self.config.height_margin_m
-        return [p for p in self._prepared if p.template.height_m >= limit], top_m
+            return list(self._prepared), ""
+        cfg = self.config
+        frame = _PlaneFrame(np.asarray(plane_base, dtype=float))
+        top_m = float(np.percentile(frame.height_m(scan), 99))
+        width_m = footprint_width_m(frame.in_plane(scan))
+        tried = [
+            p
+            for p in self._prepared
+            if top_m - cfg.height_margin_m <= p.template.height_m <= top_m + cfg.taller_margin_m
+            and width_m <= p.footprint_diameter_m + cfg.width_margin_m
+        ]
+        if tried:
+            return tried, ""
+        tallest = max(p.template.height_m for p in self._prepared)
+        if top_m - cfg.height_margin_m > tallest:
+            return [], (
+                f"the object stands {100 * top_m:.1f} cm above the table, taller than every template "
+                f"(the tallest: {100 * tallest:.1f} cm)"
+            )
+        return [], (
+            f"no template of its size: the object stands {100 * top_m:.1f} cm above the table and "
+            f"spans {100 * width_m:.1f} cm across"
+        )
 
     def _size_scored(self, candidate: MatchCandidate, axis: AxisEstimate) -> MatchCandidate:
         """The candidate with the size term of :class:`MatchingConfig` applied (symmetric templates)."""
@@ -335,8 +401,9 @@ class TemplateMatcher:
         return dataclasses.replace(candidate, score=candidate.score * factor)
 
     # ---- steps ---------------------------------------------------------------------------
-    def _downsample(self, points: np.ndarray) -> np.ndarray:
-        """Voxel filter (centroid per voxel) of the scan, shape (M, 3): the C++ kernel with no rotated copies."""
+    def _downsample(self, points: np.ndarray, voxel_m: float | None = None) -> np.ndarray:
+        """Voxel filter (centroid per voxel, ``scan_voxel_m`` unless given) of the scan, shape
+        (M, 3): the C++ kernel with no rotated copies."""
         from sharedgrasp.perception import kernels
 
         filtered, _ = kernels.voxel_merge_rotations(
@@ -344,7 +411,7 @@ class TemplateMatcher:
             np.zeros(3),
             np.array([0.0, 0.0, 1.0]),
             angles_deg=(),
-            voxel_size_m=self.config.scan_voxel_m,
+            voxel_size_m=self.config.scan_voxel_m if voxel_m is None else voxel_m,
         )
         return filtered
 
@@ -355,6 +422,66 @@ class TemplateMatcher:
             return self._global_registration(prepared, scan)
         return coarse_symmetric(prepared.template, scan, axis, camera)
 
+    def _yaw_search(
+        self, prepared: _PreparedTemplate, scan: np.ndarray, plane_base: np.ndarray | None, camera: np.ndarray
+    ) -> MatchCandidate:
+        """The best registration of an asymmetric template (``MatchingConfig.coarse_yaw_steps``):
+        the yaw sweep's best starts registered on the subsampled scan, the best of those on the
+        whole scan."""
+        cfg = self.config
+        coarse = self._downsample(scan, cfg.coarse_voxel_m)
+        if len(coarse) < 6:  # too few for a 6-DoF step: the sweep's starts on the whole scan
+            coarse = scan
+        starts = self._coarse_yaw_starts(prepared, scan, coarse, plane_base, camera)
+        screened = [self._refine(prepared, coarse, T, plane_base, options=self._icp_sweep) for T in starts]
+        screened.sort(key=lambda c: (c.score, -c.inlier_rmse_m), reverse=True)
+        finals = [
+            self._refine(prepared, scan, c.T_base_object, plane_base, True)
+            for c in screened[: cfg.coarse_starts]
+        ]
+        return max(finals, key=lambda c: (c.score, -c.inlier_rmse_m))
+
+    def _coarse_yaw_starts(
+        self,
+        prepared: _PreparedTemplate,
+        scan: np.ndarray,
+        coarse: np.ndarray,
+        plane_base: np.ndarray | None,
+        camera: np.ndarray,
+    ) -> list[np.ndarray]:
+        """Initial ``T_base_object`` poses of an asymmetric template, best first: the
+        ``coarse_candidates`` best yaws of the sweep, scored on the subsampled scan ``coarse``;
+        without a plane the support is horizontal through the scan's lowest point."""
+        cfg = self.config
+        plane = (
+            np.array([0.0, 0.0, 1.0, -scan[:, 2].min()])
+            if plane_base is None
+            else np.asarray(plane_base, float)
+        )
+        R_base_object, t_base_object = coarse_yaw_poses(
+            prepared.template, scan, _PlaneFrame(plane), camera, cfg.coarse_yaw_steps
+        )
+        # Each scan point in the object frame of every yaw: (K, n, 3).
+        queries = np.matmul(coarse[None, :, :] - t_base_object[:, None, :], R_base_object)
+        _, distance_m = prepared.target.nearest(
+            queries.reshape(-1, 3), max_distance_m=cfg.coarse_distance_m, grid_hops=1
+        )
+        cost = np.mean(np.minimum(distance_m, cfg.coarse_distance_m).reshape(len(queries), -1) ** 2, axis=1)
+        starts: list[int] = []
+        separation = round(cfg.coarse_separation_deg / 360.0 * cfg.coarse_yaw_steps)
+        for k in np.argsort(cost, kind="stable"):
+            gap = [min(abs(k - j), cfg.coarse_yaw_steps - abs(k - j)) for j in starts]
+            if all(g >= separation for g in gap):
+                starts.append(int(k))
+            if len(starts) == cfg.coarse_candidates:
+                break
+        poses = []
+        for k in starts:
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R_base_object[k], t_base_object[k]
+            poses.append(T)
+        return poses
+
     def _refine(
         self,
         prepared: _PreparedTemplate,
@@ -362,10 +489,16 @@ class TemplateMatcher:
         T_base_object_init: np.ndarray,
         plane: np.ndarray | None,
         coarse_stages: bool = True,
+        *,
+        options=None,
     ) -> MatchCandidate:
+        """ICP from ``T_base_object_init`` (with the coarse stages or without, unless other
+        ``options`` are given) and the candidate's score."""
         cfg = self.config
         T_object_base_init = np.linalg.inv(T_base_object_init)
-        result = prepared.target.register(scan, T_object_base_init, self._icp[coarse_stages])
+        result = prepared.target.register(
+            scan, T_object_base_init, self._icp[coarse_stages] if options is None else options
+        )
         T_base_object = np.linalg.inv(result.T_target_source)
         gap = None
         score = float(result.fitness)
@@ -455,15 +588,78 @@ class TemplateMatcher:
         return np.linalg.inv(np.asarray(result.transformation))
 
 
-YAW_STEPS = 12  # coarse yaw search of an asymmetric template: every 30 degrees
+class _PlaneFrame:
+    """A frame on the support plane (a, b, c, d): z along its upward unit normal, origin on it."""
+
+    def __init__(self, plane_base: np.ndarray):
+        normal = plane_base[:3] / np.linalg.norm(plane_base[:3])
+        offset = plane_base[3] / np.linalg.norm(plane_base[:3])
+        if normal[2] < 0:
+            normal, offset = -normal, -offset
+        x = np.cross([0.0, 1.0, 0.0], normal)
+        x /= np.linalg.norm(x)
+        self.R_base_plane = np.column_stack([x, np.cross(normal, x), normal])
+        self.origin_base = -offset * normal
+
+    def height_m(self, points_base: np.ndarray) -> np.ndarray:
+        """Heights above the plane [m], shape (N,)."""
+        return (points_base - self.origin_base) @ self.R_base_plane[:, 2]
+
+    def in_plane(self, points_base: np.ndarray) -> np.ndarray:
+        """Coordinates along the plane's x and y [m], shape (N, 2)."""
+        return (points_base - self.origin_base) @ self.R_base_plane[:, :2]
 
 
-def _yaw(angle_rad: float) -> np.ndarray:
-    """A rotation about the object's z axis (4x4), applied in the object frame."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    return T
+def coarse_yaw_poses(
+    template: Template,
+    scan_base: np.ndarray,
+    plane: _PlaneFrame,
+    camera_position_base: np.ndarray,
+    steps: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of ``template`` standing on the plane at ``steps`` yaws about its normal, each placed
+    so that the centroid of the template points facing the camera (normal towards it) lies over
+    the scan's centroid: rotations (K, 3, 3) and origins (K, 3) [m] of ``T_base_object``.
+
+    The scan shows the faces towards the camera only, so its centroid is that of the facing part
+    of the object, not of the whole (self-occlusion is neglected: a coarse start)."""
+    yaw = 2.0 * np.pi * np.arange(steps) / steps
+    c, s = np.cos(yaw), np.sin(yaw)
+    Rz = np.zeros((steps, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    R_base_object = np.einsum("ij,kjl->kil", plane.R_base_plane, Rz)
+    centroid = scan_base.mean(axis=0)
+    view_base = camera_position_base - centroid
+    view_object = np.einsum("kji,j->ki", R_base_object, view_base / np.linalg.norm(view_base))
+    facing = (template.normals_object @ view_object.T > 0.0).T.astype(float)  # (K, N)
+    count = np.maximum(facing.sum(axis=1), 1.0)
+    facing_centroid_object = (facing @ template.points_object) / count[:, None]
+    origin = centroid - np.einsum("kij,kj->ki", R_base_object, facing_centroid_object)
+    normal = plane.R_base_plane[:, 2]
+    origin -= np.outer((origin - plane.origin_base) @ normal, normal)  # the base on the plane
+    return R_base_object, origin
+
+
+def footprint_diameter_m(xy: np.ndarray) -> float:
+    """Largest distance between two of the points ``xy`` shape (N, 2) [m] (over their hull)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except (QhullError, ValueError):  # collinear or too few points
+        hull = xy
+    diffs = hull[:, None, :] - hull[None, :, :]
+    return float(np.sqrt(np.max(np.einsum("ijk,ijk->ij", diffs, diffs))))
+
+
+def footprint_width_m(xy: np.ndarray) -> float:
+    """Spread of ``xy`` shape (N, 2) [m] along its principal axis, 2nd to 98th percentile: a
+    lower bound, robust to stray points, of the widest extent of the object it was seen on."""
+    centred = xy - xy.mean(axis=0)
+    _, vectors = np.linalg.eigh(centred.T @ centred)
+    along = centred @ vectors[:, 1]
+    low, high = np.percentile(along, [2.0, 98.0])
+    return float(high - low)
 
 
 def coarse_symmetric(
