@@ -10,6 +10,10 @@ result with the simulator's ground truth:
 * ``centroid_error_m``: distance between the object's solid centroid placed by the matched pose
   and its true position (Fig. 4b); the centroid lies on the axis, so the unobservable turn about
   the axis does not enter;
+* ``orientation_error_deg`` (objects matched to an asymmetric template): the angle of the
+  rotation between the matched pose and the true one, the least over the turns about the
+  object's axis that map its template onto itself (:func:`yaw_symmetries_deg`; a box's half
+  turn), and None for a template that is a body of revolution at its voxel size;
 * ``identified``: the right template was chosen, or, for an object that is in no template, the
   object came out unmatched;
 * ``time_ms``: matching time of the object against the whole library.
@@ -20,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,6 +82,7 @@ class TargetRecord:
     object_name: str
     expected_template: str | None
     axis_error_deg: list[float] = field(default_factory=list)
+    orientation_error_deg: list[float] = field(default_factory=list)
     centroid_error_m: list[float] = field(default_factory=list)
     identified: list[bool] = field(default_factory=list)
     time_ms: list[float] = field(default_factory=list)
@@ -88,8 +94,8 @@ class TargetRecord:
         self.identified.append(bool(measurement["identified"]))
         self.templates.append(measurement["template"])
         self.time_ms.append(nan if measurement["time_ms"] is None else float(measurement["time_ms"]))
-        for name in ("axis_error_deg", "centroid_error_m"):
-            value = measurement[name]
+        for name in ("axis_error_deg", "orientation_error_deg", "centroid_error_m"):
+            value = measurement.get(name)
             getattr(self, name).append(nan if value is None else float(value))
 
     def summary(self) -> dict:
@@ -102,10 +108,15 @@ class TargetRecord:
             "expected_template": self.expected_template,
             "trials": len(self.identified),
             "axis_error_deg_median": median(self.axis_error_deg),
+            "orientation_error_deg_median": median(self.orientation_error_deg),
+            "orientation_error_deg_max": max(
+                (v for v in self.orientation_error_deg if np.isfinite(v)), default=None
+            ),
             "centroid_error_m_median": median(self.centroid_error_m),
             "identified_fraction": float(np.mean(self.identified)) if self.identified else None,
             "time_ms_median": median(self.time_ms),
             "axis_error_deg": self.axis_error_deg,
+            "orientation_error_deg": self.orientation_error_deg,
             "centroid_error_m": self.centroid_error_m,
             "matched_templates": self.templates,
             "time_ms": self.time_ms,
@@ -203,6 +214,8 @@ class EvalWorker:
     def __init__(self, config: EvalConfig, extras: Sequence[ExtraTarget]):
         library = TemplateLibrary.load(config.library) if config.library else TemplateLibrary.default()
         self.config, self.library_names = config, list(library.names)
+        # Turns about the axis that map each asymmetric template onto itself (None: any turn).
+        self.symmetries_deg = {t.name: None if t.symmetric else yaw_symmetries_deg(t) for t in library}
         self.compensator = PointCloudCompensator(library, config.compensation)
         self.world = EvalScene(config, extras, seed=0)  # the noise is re-seeded per trial
 
@@ -222,7 +235,12 @@ class EvalWorker:
         )
         targets = {
             key: _measure_target(
-                key, self.world.scene, output.objects, self.config.match_radius_m, _expected(name, self)
+                key,
+                self.world.scene,
+                output.objects,
+                self.config.match_radius_m,
+                _expected(name, self),
+                self.symmetries_deg,
             )
             for key, (_, name, _) in self.world.targets.items()
         }
@@ -323,7 +341,45 @@ def _target_names(config: EvalConfig, extras: Sequence[ExtraTarget]) -> dict[str
     return names
 
 
-def _measure_target(key: str, scene, objects, match_radius_m: float, expected_template: str | None) -> dict:
+def yaw_symmetries_deg(
+    template, steps: tuple[int, ...] = (2, 3, 4, 5, 6, 8, 12, 24)
+) -> tuple[float, ...] | None:
+    """The turns about the object's z axis [deg] that map ``template`` onto itself: every multiple
+    of 360/n for each n in ``steps`` whose turned template lies within three quarters of a voxel of
+    the template (90th percentile of the nearest-neighbour distances); None when the finest
+    (n = 24) does too, i.e. a body of revolution at the template's resolution. Always has 0."""
+    from scipy.spatial import cKDTree
+
+    points = template.points_object
+    tree = cKDTree(points)
+    turns = {0.0}
+    for n in steps:
+        angle = 2.0 * np.pi / n
+        c, s = np.cos(angle), np.sin(angle)
+        turned = points @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+        distance, _ = tree.query(turned)
+        if np.percentile(distance, 90) <= 0.75 * template.voxel_size_m:
+            if n == max(steps):
+                return None
+            turns.update(360.0 * k / n for k in range(n))
+    return tuple(sorted(turns))
+
+
+def orientation_error_deg(T_base_estimate: np.ndarray, T_base_true: np.ndarray, turns_deg) -> float:
+    """Angle [deg] of the rotation from the true to the estimated orientation, the least over the
+    object's symmetry turns about its z axis (``turns_deg``, from :func:`yaw_symmetries_deg`)."""
+    best = math.inf
+    for turn in np.radians(turns_deg):
+        c, s = np.cos(turn), np.sin(turn)
+        R_true = T_base_true[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        R = T_base_estimate[:3, :3].T @ R_true
+        best = min(best, math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))))
+    return best
+
+
+def _measure_target(
+    key: str, scene, objects, match_radius_m: float, expected_template: str | None, symmetries_deg: dict
+) -> dict:
     """One trial's measurements of target ``key`` (NaN errors where nothing was matched)."""
     T_true = scene.object_pose(key)
     distances = [np.linalg.norm(o.cluster.centroid_base[:2] - T_true[:2, 3]) for o in objects]
@@ -342,6 +398,9 @@ def _measure_target(key: str, scene, objects, match_radius_m: float, expected_te
         T = result.T_base_object
         axis_true = scene.object_axis(key)
         m["axis_error_deg"] = float(np.degrees(np.arccos(np.clip(T[:3, 2] @ axis_true, -1.0, 1.0))))
+        turns = symmetries_deg.get(result.template_name)
+        if turns is not None and result.template_name == expected_template:
+            m["orientation_error_deg"] = orientation_error_deg(T, scene.object_pose(key), turns)
         centroid_object = np.append(scene.objects[key].model.centroid_object, 1.0)
         m["centroid_error_m"] = float(np.linalg.norm((T @ centroid_object)[:3] - scene.object_centroid(key)))
     return m

@@ -2,9 +2,10 @@
 targets jittered around their positions and fresh Xtion noise each trial, plus any object given
 with --object (a catalogue name or an object TOML file; one that no template fits must come out
 unmatched). Writes compensation.json (per target: axis_error_deg_median,
-centroid_error_m_median, identified_fraction, time_ms_median, trials), compensation.png (box
-plots), config.json and trials/<trial>/trial.json (one job per trial; a rerun with the same --out
-and settings keeps the finished trials) to --out.
+orientation_error_deg_median and _max (asymmetric templates), centroid_error_m_median,
+identified_fraction, time_ms_median, trials), compensation.png (box plots), config.json and
+trials/<trial>/trial.json (one job per trial; a rerun with the same --out and settings keeps the
+finished trials) to --out.
 """
 
 from __future__ import annotations
@@ -70,9 +71,11 @@ def main(args: argparse.Namespace) -> int:
     plot_box(summary, out / "compensation.png")
     for key, target in summary["targets"].items():
         axis, centroid = target["axis_error_deg_median"], target["centroid_error_m_median"]
+        turn, turn_max = target["orientation_error_deg_median"], target["orientation_error_deg_max"]
+        orientation = "" if turn is None else f"orientation {turn:.2f} deg (max {turn_max:.1f}), "
         print(
             f"{key} ({target['object']}): identified {target['identified_fraction']:.2f}, "
-            f"axis {'-' if axis is None else f'{axis:.2f} deg'}, "
+            f"axis {'-' if axis is None else f'{axis:.2f} deg'}, {orientation}"
             f"centroid {'-' if centroid is None else f'{centroid * 1000:.1f} mm'}, time {target['time_ms_median']:.1f} ms"
         )
     print("confusion (object: template counts):")
