@@ -121,7 +121,8 @@ def test_coarse_yaw_poses_stand_on_the_plane_and_centre_the_facing_points(librar
     assert R.shape == (36, 3, 3) and t.shape == (36, 3)
     # Every pose stands on the plane: z along its normal, the base centre on it.
     np.testing.assert_allclose(R[:, :, 2], np.tile(frame.R_base_plane[:, 2], (36, 1)), atol=1e-12)
-    np.testing.assert_allclose(frame.height_m(t), 0.0, atol=1e-12)
+    np.testing.assert_allclose((t - frame.origin_base) @ frame.R_base_plane[:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(plane[:3]) @ t[0] + plane[3], 0.0, atol=1e-9)
     np.testing.assert_allclose(np.einsum("kji,kjl->kil", R, R), np.tile(np.eye(3), (36, 1, 1)), atol=1e-12)
     # Successive yaws 10 degrees apart.
     turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", R[1:, :, 0], R[:-1, :, 0]), -1, 1)))

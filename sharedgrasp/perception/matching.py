@@ -94,9 +94,9 @@ class MatchingConfig:
     # head camera, so a template taller than the scan's top by more than this cannot be it (its
     # base would be below the table; the support term scores it near zero anyway) [m].
     taller_margin_m: float = 0.03
-    # Footprint gate: the scan's horizontal extent (its widest spread along the footprint's
-    # principal axis, 2nd to 98th percentile) is a lower bound of the object's; a template whose
-    # footprint diameter is smaller by more than this is not registered [m].
+    # Footprint gate: the scan's horizontal extent (its spread along the principal axis of its
+    # points' x and y in the base frame, 2nd to 98th percentile) is a lower bound of the object's;
+    # a template whose footprint diameter is smaller by more than this is not registered [m].
     width_margin_m: float = 0.015
     # Coarse yaw of an asymmetric template (no axis to start from): every 360/coarse_yaw_steps
     # degrees about the support normal, the template's points that face the camera are centred
@@ -367,9 +367,9 @@ class TemplateMatcher:
         if plane_base is None:
             return list(self._prepared), ""
         cfg = self.config
-        frame = _PlaneFrame(np.asarray(plane_base, dtype=float))
-        top_m = float(np.percentile(frame.height_m(scan), 99))
-        width_m = footprint_width_m(frame.in_plane(scan))
+        plane = np.asarray(plane_base, dtype=float)
+        top_m = float(np.percentile(scan @ plane[:3] + plane[3], 99))
+        width_m = footprint_width_m(scan[:, :2])
         tried = [
             p
             for p in self._prepared
@@ -601,14 +601,6 @@ class _PlaneFrame:
         self.R_base_plane = np.column_stack([x, np.cross(normal, x), normal])
         self.origin_base = -offset * normal
 
-    def height_m(self, points_base: np.ndarray) -> np.ndarray:
-        """Heights above the plane [m], shape (N,)."""
-        return (points_base - self.origin_base) @ self.R_base_plane[:, 2]
-
-    def in_plane(self, points_base: np.ndarray) -> np.ndarray:
-        """Coordinates along the plane's x and y [m], shape (N, 2)."""
-        return (points_base - self.origin_base) @ self.R_base_plane[:, :2]
-
 
 def coarse_yaw_poses(
     template: Template,
@@ -655,10 +647,10 @@ def footprint_diameter_m(xy: np.ndarray) -> float:
 def footprint_width_m(xy: np.ndarray) -> float:
     """Spread of ``xy`` shape (N, 2) [m] along its principal axis, 2nd to 98th percentile: a
     lower bound, robust to stray points, of the widest extent of the object it was seen on."""
-    centred = xy - xy.mean(axis=0)
-    _, vectors = np.linalg.eigh(centred.T @ centred)
-    along = centred @ vectors[:, 1]
-    low, high = np.percentile(along, [2.0, 98.0])
+    u, v = (xy - xy.mean(axis=0)).T
+    # The major axis of the 2x2 scatter matrix, in closed form.
+    angle = 0.5 * math.atan2(2.0 * float(u @ v), float(u @ u - v @ v))
+    low, high = np.percentile(math.cos(angle) * u + math.sin(angle) * v, [2.0, 98.0])
     return float(high - low)
 
 
