@@ -99,17 +99,19 @@ class MatchingConfig:
     # a template whose footprint diameter is smaller by more than this is not registered [m].
     width_margin_m: float = 0.015
     # Coarse yaw of an asymmetric template (no axis to start from): every 360/coarse_yaw_steps
-    # degrees about the support normal, the template's points that face the camera are centred
-    # on the scan's centroid and the pose is scored by the scan's distances to the template
-    # (subsampled at coarse_voxel_m, truncated at coarse_distance_m); the best coarse_starts
-    # yaws (at least coarse_separation_deg apart) are refined by the ICP kernel.
+    # degrees about the support normal, the template stands on the plane with the centroid of its
+    # points that face the camera over the scan's centroid, scored by the mean squared distance
+    # of the scan (subsampled at coarse_voxel_m) to the template, truncated at coarse_distance_m.
+    # The coarse_candidates best yaws (at least coarse_separation_deg apart) are registered by
+    # the ICP kernel on that subsample (coarse_icp_schedule_m, coarse to fine), and the
+    # coarse_starts best of those on the whole scan (icp_schedule_m, then max_correspondence_m).
     coarse_yaw_steps: int = 36
     coarse_voxel_m: float = 0.01
     coarse_distance_m: float = 0.015
     coarse_candidates: int = 6
-    coarse_icp_schedule_m: tuple[float, ...] = (0.03, 0.015, 0.01)
-    coarse_starts: int = 2
     coarse_separation_deg: float = 45.0
+    coarse_icp_schedule_m: tuple[float, ...] = (0.03, 0.015, 0.01)
+    coarse_starts: int = 1
 
     def validate(self) -> None:
         for name in (
