@@ -111,7 +111,7 @@ class MatchingConfig:
     coarse_candidates: int = 6
     coarse_separation_deg: float = 45.0
     coarse_icp_schedule_m: tuple[float, ...] = (0.03, 0.015, 0.01)
-    coarse_starts: int = 1
+    coarse_starts: int = 2
 
     def validate(self) -> None:
         for name in (
