@@ -14,6 +14,11 @@ matches one object against every template of the shipped library and picks the b
 
 Each prints its accuracy over all objects (median axis error [deg], median centroid error [mm],
 right template [%]); the issue's targets are <= 5 ms, <= 1 deg, <= 3 mm, >= 95 %.
+
+``ours_mixed_scene`` matches the mixed scene's box, can and hexagonal block (the same jitter and
+noise) against the same library: asymmetric templates go through the coarse yaw search; it also
+prints the median and worst orientation error of the asymmetric objects, up to their symmetry
+turns (target <= 5 deg, <= 10 ms per object).
 """
 
 from __future__ import annotations
@@ -45,11 +50,22 @@ class Case:
 
 @pytest.fixture(scope="module")
 def cases() -> list[Case]:
+    return _captured_cases("multi")
+
+
+@pytest.fixture(scope="module")
+def mixed_cases() -> list[Case]:
+    from pathlib import Path
+
+    return _captured_cases(str(Path(__file__).resolve().parents[1] / "assets" / "scenes" / "mixed.toml"))
+
+
+def _captured_cases(scene: str) -> list[Case]:
     from sharedgrasp.experiments.compensate_eval import EvalConfig, EvalScene
     from sharedgrasp.experiments.template_builder import robot_joint_positions
     from sharedgrasp.perception.segmentation import RobotSelfFilter, Segmenter
 
-    world = EvalScene(EvalConfig(), (), seed=11)
+    world = EvalScene(EvalConfig(scene=scene), (), seed=11)
     rng = np.random.default_rng(11)
     segmenter = Segmenter(self_filter=RobotSelfFilter())
     out = []
@@ -133,6 +149,40 @@ def test_ours(benchmark, cases, library):
     benchmark.extra_info["cpu_ms_median"] = float(np.median(cpu_ms))
     benchmark.extra_info["wall_ms_median_inside_match"] = float(np.median([r.time_ms for r in results]))
     _report("ours", cases, [(r.template_name, r.T_base_object) for r in results], benchmark)
+
+
+def test_ours_mixed_scene(benchmark, mixed_cases, library):
+    from sharedgrasp.experiments.compensate_eval import orientation_error_deg, yaw_symmetries_deg
+    from sharedgrasp.perception.matching import TemplateMatcher
+
+    matcher = TemplateMatcher(library)
+    order = _cycle(mixed_cases)
+
+    def run():
+        c = mixed_cases[next(order)]
+        return matcher.match(c.points_base, camera_position_base=c.camera_base, plane_base=c.plane_base)
+
+    benchmark.pedantic(run, rounds=3 * len(mixed_cases), warmup_rounds=3)
+    results, cpu_ms = [], {}
+    for c in mixed_cases:
+        t0 = time.process_time()
+        results.append(
+            matcher.match(c.points_base, camera_position_base=c.camera_base, plane_base=c.plane_base)
+        )
+        cpu_ms.setdefault(c.name, []).append(1e3 * (time.process_time() - t0))
+    benchmark.extra_info["cpu_ms_median_per_object"] = {k: float(np.median(v)) for k, v in cpu_ms.items()}
+    turns = {t.name: yaw_symmetries_deg(t) for t in library if not t.symmetric}
+    orientation = [
+        orientation_error_deg(r.T_base_object, c.T_base_object, turns[c.name])
+        for c, r in zip(mixed_cases, results, strict=True)
+        if r.template_name == c.name and turns.get(c.name) is not None
+    ]
+    if orientation:
+        benchmark.extra_info["orientation_error_deg_median"] = float(np.median(orientation))
+        benchmark.extra_info["orientation_error_deg_max"] = float(np.max(orientation))
+    _report(
+        "ours, mixed scene", mixed_cases, [(r.template_name, r.T_base_object) for r in results], benchmark
+    )
 
 
 def _o3d_cloud(points, voxel, normals_radius):

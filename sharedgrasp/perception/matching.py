@@ -9,11 +9,22 @@ Coarse alignment (``method="symmetric"``, upright bodies of revolution; DESIGN.m
 symmetric objects"): the rotation about the axis is unobservable and gravity is known, so the
 template's axis is put on the axis detected from the cap (:mod:`~sharedgrasp.perception.axis`;
 its direction is the support plane's normal when the plane is known) with its top at the detected
-top. When no axis can be found, the axis is placed behind the scan
-centroid along the horizontal view ray by the half-shell bias 2r/pi (the centroid of a half
-cylinder shell of radius r lies 2r/pi in front of the axis). ``method="feature"`` is the
-alternative for objects that are not symmetric: FPFH features (Rusu et al., ICRA 2009) with
-RANSAC global registration (Open3D), as the paper's SAC-IA (Rusu et al. 2009).
+top. When no axis can be found, the axis is placed behind the scan centroid along the
+horizontal view ray by the half-shell bias 2r/pi (the centroid of a half cylinder shell of
+radius r lies 2r/pi in front of the axis).
+
+An asymmetric template (a box, a mug, a tool) does not start from that axis: the circle fit of a
+flat face has no meaning (a box square to the camera gives a circle of some 40 cm radius). Its
+coarse alignment is a sweep of the yaw about the support normal (:func:`coarse_yaw_poses`): at
+each yaw the template stands on the plane with the centroid of its camera-facing points over the
+scan's centroid, and is scored by the scan's truncated distances to it (one O(1) grid lookup per
+subsampled scan point and yaw); the best yaws are registered by the ICP kernel on the subsampled
+scan, the best of those on the whole scan. Templates that the scan's height or footprint rules
+out are not registered at all.
+
+``method="feature"`` is the alternative for objects that are not symmetric: FPFH features (Rusu
+et al., ICRA 2009) with RANSAC global registration (Open3D), as the paper's SAC-IA (Rusu et al.
+2009).
 
 Score: the fraction of scan points with a template point within ``max_correspondence_m``
 (scan-side fitness; the template-side one is capped near 0.5, half the template is unseen),
@@ -647,13 +658,16 @@ def footprint_diameter_m(xy: np.ndarray) -> float:
 
 
 def footprint_width_m(xy: np.ndarray) -> float:
-    """Spread of ``xy`` shape (N, 2) [m] along its principal axis, 2nd to 98th percentile: a
-    lower bound, robust to stray points, of the widest extent of the object it was seen on."""
+    """Spread of ``xy`` shape (N, 2) [m] along its principal axis, 2nd to 98th percentile (nearest
+    ranks): a lower bound, robust to stray points, of the widest extent of the object it was seen
+    on."""
     u, v = (xy - xy.mean(axis=0)).T
     # The major axis of the 2x2 scatter matrix, in closed form.
     angle = 0.5 * math.atan2(2.0 * float(u @ v), float(u @ u - v @ v))
-    low, high = np.percentile(math.cos(angle) * u + math.sin(angle) * v, [2.0, 98.0])
-    return float(high - low)
+    along = math.cos(angle) * u + math.sin(angle) * v
+    low, high = int(0.02 * (len(along) - 1)), math.ceil(0.98 * (len(along) - 1))
+    ranked = np.partition(along, (low, high))  # the two order statistics only
+    return float(ranked[high] - ranked[low])
 
 
 def coarse_symmetric(
