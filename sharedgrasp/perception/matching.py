@@ -119,9 +119,9 @@ class MatchingConfig:
     coarse_yaw_steps: int = 36
     coarse_voxel_m: float = 0.01
     coarse_distance_m: float = 0.015
-    coarse_candidates: int = 6
-    coarse_separation_deg: float = 45.0
-    coarse_icp_schedule_m: tuple[float, ...] = (0.03, 0.015, 0.01)
+    coarse_candidates: int = 12
+    coarse_separation_deg: float = 20.0
+    coarse_icp_schedule_m: tuple[float, ...] = (0.03, 0.01)
     coarse_starts: int = 2
 
     def validate(self) -> None:
@@ -448,10 +448,18 @@ class TemplateMatcher:
         starts = self._coarse_yaw_starts(prepared, scan, coarse, plane_base, camera)
         screened = [self._refine(prepared, coarse, T, plane_base, options=self._icp_sweep) for T in starts]
         screened.sort(key=lambda c: (c.score, -c.inlier_rmse_m), reverse=True)
-        finals = [
-            self._refine(prepared, scan, c.T_base_object, plane_base, True)
-            for c in screened[: cfg.coarse_starts]
-        ]
+        distinct: list[MatchCandidate] = []  # starts that converged to the same pose count once
+        for candidate in screened:
+            if all(
+                _rotation_angle_deg(candidate.T_base_object, kept.T_base_object) > DISTINCT_POSE_DEG
+                or np.linalg.norm(candidate.T_base_object[:3, 3] - kept.T_base_object[:3, 3])
+                > cfg.coarse_voxel_m
+                for kept in distinct
+            ):
+                distinct.append(candidate)
+            if len(distinct) == cfg.coarse_starts:
+                break
+        finals = [self._refine(prepared, scan, c.T_base_object, plane_base, True) for c in distinct]
         return max(finals, key=lambda c: (c.score, -c.inlier_rmse_m))
 
     def _coarse_yaw_starts(
@@ -599,6 +607,17 @@ class TemplateMatcher:
             reg.RANSACConvergenceCriteria(cfg.ransac_max_iterations, cfg.ransac_confidence),
         )
         return np.linalg.inv(np.asarray(result.transformation))
+
+
+# Two registrations of the yaw search closer than this in rotation (and a coarse voxel in
+# position) converged to the same pose: only one of them is refined on the whole scan [deg].
+DISTINCT_POSE_DEG = 5.0
+
+
+def _rotation_angle_deg(T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """Angle of the rotation between two poses (4x4) [deg]."""
+    cos = (np.trace(T_a[:3, :3].T @ T_b[:3, :3]) - 1.0) / 2.0
+    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
 
 
 class _PlaneFrame:
