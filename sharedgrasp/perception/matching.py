@@ -447,7 +447,10 @@ class TemplateMatcher:
             coarse = scan
         starts = self._coarse_yaw_starts(prepared, scan, coarse, plane_base, camera)
         screened = [self._refine(prepared, coarse, T, plane_base, options=self._icp_sweep) for T in starts]
-        screened.sort(key=lambda c: (c.score, -c.inlier_rmse_m), reverse=True)
+        # Ranked by the whole scan's fit at the final correspondence distance (one lookup per
+        # point and pose, no iterations): the 1 cm subsample cannot tell a hexagon's sides apart.
+        ranked = self._scan_scores(prepared, scan, [c.T_base_object for c in screened], plane_base)
+        screened = [screened[k] for k in np.argsort(-ranked, kind="stable")]
         distinct: list[MatchCandidate] = []  # starts that converged to the same pose count once
         for candidate in screened:
             if all(
@@ -461,6 +464,26 @@ class TemplateMatcher:
                 break
         finals = [self._refine(prepared, scan, c.T_base_object, plane_base, True) for c in distinct]
         return max(finals, key=lambda c: (c.score, -c.inlier_rmse_m))
+
+    def _scan_scores(
+        self,
+        prepared: _PreparedTemplate,
+        scan: np.ndarray,
+        poses: list[np.ndarray],
+        plane_base: np.ndarray | None,
+    ) -> np.ndarray:
+        """The score of each ``T_base_object`` in ``poses`` as :meth:`_refine` gives it (fitness of
+        the scan at ``max_correspondence_m`` times the support term), without registering."""
+        T = np.stack(poses)
+        queries = np.matmul(scan[None, :, :] - T[:, None, :3, 3], T[:, :3, :3])
+        index, _ = prepared.target.nearest(
+            queries.reshape(-1, 3), max_distance_m=self.config.max_correspondence_m, grid_hops=1
+        )
+        score = np.mean((index >= 0).reshape(len(poses), -1), axis=1)
+        if plane_base is not None:
+            gap = np.array([support_gap_m(P, np.asarray(plane_base, dtype=float)) for P in poses])
+            score *= np.exp(-0.5 * (gap / self.config.support_sigma_m) ** 2)
+        return score
 
     def _coarse_yaw_starts(
         self,
