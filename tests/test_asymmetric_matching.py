@@ -186,3 +186,20 @@ def test_yaw_symmetries_of_the_shipped_templates(library):
 def test_bad_coarse_search_settings_are_config_errors(field, value):
     with pytest.raises(ConfigError, match=field.split("_m")[0].split("_deg")[0][:12]):
         MatchingConfig(**{field: value}).validate()
+
+
+def test_distinct_poses_count_converged_starts_once():
+    from sharedgrasp.perception.matching import distinct_poses
+
+    def pose(yaw_deg, x_m=0.0):
+        c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[0, 3] = x_m
+        return T
+
+    poses = [pose(0.0), pose(2.0), pose(30.0), pose(1.0, 0.05), pose(90.0)]
+    kept = distinct_poses(poses, 3, 0.01)
+    # 2 degrees from the first is the same pose; 30 degrees or 5 cm away are not.
+    assert [P is Q for P, Q in zip(kept, [poses[0], poses[2], poses[3]], strict=True)] == [True] * 3
+    assert len(distinct_poses(poses, 10, 0.01)) == 4

@@ -114,8 +114,9 @@ class MatchingConfig:
     # points that face the camera over the scan's centroid, scored by the mean squared distance
     # of the scan (subsampled at coarse_voxel_m) to the template, truncated at coarse_distance_m.
     # The coarse_candidates best yaws (at least coarse_separation_deg apart) are registered by
-    # the ICP kernel on that subsample (coarse_icp_schedule_m, coarse to fine), and the
-    # coarse_starts best of those on the whole scan (icp_schedule_m, then max_correspondence_m).
+    # the ICP kernel on that subsample (coarse_icp_schedule_m, coarse to fine), ranked by the
+    # whole scan's score at max_correspondence_m, and the coarse_starts best distinct ones are
+    # registered on the whole scan (icp_schedule_m, then max_correspondence_m).
     coarse_yaw_steps: int = 36
     coarse_voxel_m: float = 0.01
     coarse_distance_m: float = 0.015
@@ -450,19 +451,11 @@ class TemplateMatcher:
         # Ranked by the whole scan's fit at the final correspondence distance (one lookup per
         # point and pose, no iterations): the 1 cm subsample cannot tell a hexagon's sides apart.
         ranked = self._scan_scores(prepared, scan, [c.T_base_object for c in screened], plane_base)
-        screened = [screened[k] for k in np.argsort(-ranked, kind="stable")]
-        distinct: list[MatchCandidate] = []  # starts that converged to the same pose count once
-        for candidate in screened:
-            if all(
-                _rotation_angle_deg(candidate.T_base_object, kept.T_base_object) > DISTINCT_POSE_DEG
-                or np.linalg.norm(candidate.T_base_object[:3, 3] - kept.T_base_object[:3, 3])
-                > cfg.coarse_voxel_m
-                for kept in distinct
-            ):
-                distinct.append(candidate)
-            if len(distinct) == cfg.coarse_starts:
-                break
-        finals = [self._refine(prepared, scan, c.T_base_object, plane_base, True) for c in distinct]
+        poses = [screened[k].T_base_object for k in np.argsort(-ranked, kind="stable")]
+        finals = [
+            self._refine(prepared, scan, T, plane_base, True)
+            for T in distinct_poses(poses, cfg.coarse_starts, cfg.coarse_voxel_m)
+        ]
         return max(finals, key=lambda c: (c.score, -c.inlier_rmse_m))
 
     def _scan_scores(
@@ -641,6 +634,23 @@ def _rotation_angle_deg(T_a: np.ndarray, T_b: np.ndarray) -> float:
     """Angle of the rotation between two poses (4x4) [deg]."""
     cos = (np.trace(T_a[:3, :3].T @ T_b[:3, :3]) - 1.0) / 2.0
     return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
+
+
+def distinct_poses(poses: list[np.ndarray], limit: int, distance_m: float) -> list[np.ndarray]:
+    """The first ``limit`` of ``poses`` (4x4, best first) that differ from every earlier kept one
+    by more than ``DISTINCT_POSE_DEG`` in rotation or ``distance_m`` in position: starts that
+    converged to the same pose count once."""
+    kept: list[np.ndarray] = []
+    for T in poses:
+        if all(
+            _rotation_angle_deg(T, other) > DISTINCT_POSE_DEG
+            or np.linalg.norm(T[:3, 3] - other[:3, 3]) > distance_m
+            for other in kept
+        ):
+            kept.append(T)
+        if len(kept) == limit:
+            break
+    return kept
 
 
 class _PlaneFrame:
