@@ -181,6 +181,7 @@ def test_yaw_symmetries_of_the_shipped_templates(library):
         ("coarse_icp_schedule_m", ()),
         ("coarse_separation_deg", 200.0),
         ("width_margin_m", 0.0),
+        ("coarse_max_iterations", 0),
     ],
 )
 def test_bad_coarse_search_settings_are_config_errors(field, value):

@@ -114,7 +114,8 @@ class MatchingConfig:
     # points that face the camera over the scan's centroid, scored by the mean squared distance
     # of the scan (subsampled at coarse_voxel_m) to the template, truncated at coarse_distance_m.
     # The coarse_candidates best yaws (at least coarse_separation_deg apart) are registered by
-    # the ICP kernel on that subsample (coarse_icp_schedule_m, coarse to fine), ranked by the
+    # the ICP kernel on that subsample (coarse_icp_schedule_m, coarse to fine, a few iterations
+    # each: coarse_max_iterations), ranked by the
     # whole scan's score at max_correspondence_m, and the coarse_starts best distinct ones are
     # registered on the whole scan (icp_schedule_m, then max_correspondence_m).
     coarse_yaw_steps: int = 36
@@ -123,6 +124,7 @@ class MatchingConfig:
     coarse_candidates: int = 12
     coarse_separation_deg: float = 20.0
     coarse_icp_schedule_m: tuple[float, ...] = (0.03, 0.01)
+    coarse_max_iterations: int = 3  # per stage of coarse_icp_schedule_m: only to rank the yaws
     coarse_starts: int = 2
 
     def validate(self) -> None:
@@ -144,8 +146,15 @@ class MatchingConfig:
             raise ConfigError(
                 f"icp_schedule_m {self.icp_schedule_m} must be coarser than max_correspondence_m"
             )
-        if self.max_iterations < 1 or self.min_points < 10 or self.min_scan_voxels < 3:
-            raise ConfigError("max_iterations must be >= 1, min_points >= 10 and min_scan_voxels >= 3")
+        if (
+            self.max_iterations < 1
+            or self.coarse_max_iterations < 1
+            or self.min_points < 10
+            or self.min_scan_voxels < 3
+        ):
+            raise ConfigError(
+                "max_iterations and coarse_max_iterations must be >= 1, min_points >= 10 and min_scan_voxels >= 3"
+            )
         if (
             self.coarse_yaw_steps < 4
             or not 1 <= self.coarse_starts <= self.coarse_candidates <= self.coarse_yaw_steps
@@ -282,7 +291,7 @@ class TemplateMatcher:
         # The yaw sweep's starts, registered on the subsampled scan from a few centimetres off.
         self._icp_sweep = kernels.icp_options(
             method=cfg.icp_method, max_correspondence_m=cfg.coarse_icp_schedule_m[-1],
-            max_iterations=cfg.max_iterations, schedule=cfg.coarse_icp_schedule_m[:-1],
+            max_iterations=cfg.coarse_max_iterations, schedule=cfg.coarse_icp_schedule_m[:-1],
         )  # fmt: skip
 
     # ---- public --------------------------------------------------------------------------
