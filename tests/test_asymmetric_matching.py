@@ -204,3 +204,26 @@ def test_distinct_poses_count_converged_starts_once():
     # 2 degrees from the first is the same pose; 30 degrees or 5 cm away are not.
     assert [P is Q for P, Q in zip(kept, [poses[0], poses[2], poses[3]], strict=True)] == [True] * 3
     assert len(distinct_poses(poses, 10, 0.01)) == 4
+
+
+def test_unpickled_clouds_go_into_the_kernels_like_fresh_ones(library, captures):
+    """An unpickled array carries a float64 dtype equal to numpy's but not the same object; the
+    kernels take it as any float64 cloud (they rejected it: "points must be float64, got
+    float64")."""
+    import pickle
+
+    from sharedgrasp.perception import kernels
+
+    _, points, _, _, T_true = captures[0]
+    fresh = (np.ascontiguousarray(points, dtype=np.float64), np.linalg.inv(T_true))
+    stored = pickle.loads(pickle.dumps(fresh))
+    assert stored[0].dtype == np.float64 and stored[0].dtype is not np.dtype(np.float64)
+    voxel = {"angles_deg": (), "voxel_size_m": 0.005}
+    np.testing.assert_array_equal(
+        kernels.voxel_merge_rotations(stored[0], np.zeros(3), np.array([0.0, 0.0, 1.0]), **voxel)[0],
+        kernels.voxel_merge_rotations(fresh[0], np.zeros(3), np.array([0.0, 0.0, 1.0]), **voxel)[0],
+    )
+    target = kernels.IcpTarget(library["box"].points_object, library["box"].normals_object)
+    a, b = (target.register(s, T, max_correspondence_m=0.01) for s, T in (stored, fresh))
+    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+    assert a.fitness > 0.9

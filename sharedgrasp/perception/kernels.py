@@ -38,7 +38,13 @@ def _as_cloud(name: str, array, rows: int | None = None) -> np.ndarray:
     if a.ndim != 2 or a.shape[1] != 3 or (rows is not None and a.shape[0] != rows):
         expected = f"({'N' if rows is None else rows}, 3)"
         raise InputError(f"{name} must be {expected}, got {a.shape}")
-    return np.ascontiguousarray(a)
+    return _canonical(np.ascontiguousarray(a))
+
+
+def _canonical(a: np.ndarray) -> np.ndarray:
+    """``a`` (native float64) as a view with numpy's own float64 dtype object: the kernels compare
+    dtypes by identity, and an unpickled array carries an equal but distinct one."""
+    return a if a.dtype is np.dtype(np.float64) else a.view(np.float64)
 
 
 def _floats(name: str, value, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -49,7 +55,7 @@ def _floats(name: str, value, shape: tuple[int, ...] | None = None) -> np.ndarra
         raise InputError(f"{name} must be numbers, got {value!r}") from exc
     if shape is not None and a.shape != shape:
         raise InputError(f"{name} must have shape {shape}, got {a.shape}")
-    return a
+    return _canonical(a)
 
 
 def _distance(name: str, value) -> float:
