@@ -72,12 +72,17 @@ class Task:
     setup : ``(*setup_args) -> context``, called once per worker process; ``None`` gives context ``None``.
     teardown : ``(context) -> None``, called when a local worker finishes (e.g. to close a simulator);
         a Ray worker's context lives as long as the worker process.
+    fresh_process : run every job in a process of its own (a local worker, or a Ray worker with
+        ``max_calls=1``), started for it: for jobs whose results would otherwise depend on what
+        ran before them in the same process (measured: a study trial's simulation diverged after
+        another trial had run in its worker; see ``docs/reliability.md``).
     """
 
     run: Callable[[Any, Any], dict[str, bytes]]
     setup: Callable[..., Any] | None = None
     setup_args: tuple = ()
     teardown: Callable[[Any], None] | None = None
+    fresh_process: bool = False
 
     def close(self, context: Any) -> None:
         if self.teardown is not None and context is not None:
@@ -342,7 +347,7 @@ class LocalBackend:
         self.max_retries = max_retries
 
     def run(self, task: Task, jobs: Sequence[Job]) -> Iterator[Outcome]:
-        if self.workers == 1 or len(jobs) == 1:
+        if (self.workers == 1 or len(jobs) == 1) and not task.fresh_process:
             yield from _run_serially(task, jobs)
         else:
             yield from _ProcessPool(task, min(self.workers, len(jobs)), self.max_retries).run(jobs)
@@ -396,6 +401,7 @@ class _ProcessPool:
         prepare_worker_environment()  # inherited by the fork server if it starts now
         self.ctx = mp.get_context("forkserver")
         self.task_pickle, self.n_workers, self.max_retries = pickle.dumps(task), n_workers, max_retries
+        self.fresh_process = task.fresh_process
 
     def _start(self) -> _Worker:
         parent, child = self.ctx.Pipe()
@@ -412,8 +418,10 @@ class _ProcessPool:
         workers = [self._start() for _ in range(self.n_workers)]
         try:
             while queue or any(w.job is not None for w in workers):
-                for w in workers:
+                for i, w in enumerate(workers):
                     if w.job is None and queue:
+                        if w.process is None:  # retired after a fresh-process job
+                            workers[i] = w = self._start()
                         w.job = queue.pop()
                         w.conn.send((w.job.id, w.job.payload))
                 busy = [w for w in workers if w.job is not None]
@@ -427,6 +435,9 @@ class _ProcessPool:
                         outcome = self._retry_or_fail(job, w.process.exitcode, deaths, queue)
                     else:
                         w.job = None
+                        if self.fresh_process:  # the next job gets a process of its own
+                            self._stop([w])
+                            workers[i] = _Worker(None, None)
                     if outcome is not None:
                         yield outcome
         finally:
@@ -454,6 +465,7 @@ class _ProcessPool:
 
     @staticmethod
     def _stop(workers: list[_Worker]) -> None:
+        workers = [w for w in workers if w.process is not None]
         for w in workers:
             try:
                 w.conn.send(None)
@@ -511,7 +523,8 @@ class RayBackend:
         ray = import_ray()
         owned_temp = self._init(ray)
         try:
-            remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_ray_job)
+            options = {"max_calls": 1} if task.fresh_process else {}
+            remote = ray.remote(num_cpus=1, max_retries=self.max_retries, **options)(_ray_job)
             setup_ref = ray.put((task.setup, task.setup_args))
             token = uuid.uuid4().hex  # identifies this run's setup in the workers' cache
             refs = {remote.remote(task.run, setup_ref, token, job.payload): job.id for job in jobs}

@@ -110,6 +110,27 @@ def test_results_are_independent_of_workers_and_completion_order(tmp_path, log_d
     assert len(setups) == 1 + 2  # once in this process (serial), once per worker process
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_fresh_process_task_runs_every_job_in_a_process_of_its_own(tmp_path, log_dir, workers):
+    """``Task(fresh_process=True)`` (the study's trials): one setup per job, in a new process each
+    time, even with one worker; the results are those of the reused workers."""
+    fresh = Task(_job, setup=_setup, setup_args=(str(log_dir),), fresh_process=True)
+    run = run_jobs(
+        _jobs(log_dir),
+        tmp_path / "fresh",
+        fresh,
+        design=DESIGN,
+        backend=LocalBackend(workers),
+        progress=False,
+    )
+    assert sorted(run.ran) == ["j0", "j1", "j2", "j3"] and not run.failed
+    setups = (log_dir / "setups").read_text().split()
+    assert len(setups) == 4 and len(set(setups)) == 4 and str(os.getpid()) not in setups
+    reused = run_jobs(_jobs(log_dir), tmp_path / "reused", _task(log_dir), design=DESIGN,
+                      backend=LocalBackend(workers), progress=False)  # fmt: skip
+    assert not reused.failed and _files(tmp_path / "fresh") == _files(tmp_path / "reused")
+
+
 def test_a_failing_job_is_recorded_and_retried_on_the_next_run(tmp_path, log_dir):
     root = tmp_path / "r"
     report = run_jobs(_jobs(log_dir, j1={"fail": True}), root, _task(log_dir), design=DESIGN,

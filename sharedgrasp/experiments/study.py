@@ -251,7 +251,9 @@ def _trial_job(_context: None, spec: TrialSpec) -> dict[str, bytes]:
     return trial_files(spec)
 
 
-TRIAL_TASK = Task(_trial_job)
+# Each trial in a process of its own: run after another trial in the same worker, a trial's
+# simulation diverged from its fresh-process run (docs/reliability.md, "Determinism").
+TRIAL_TASK = Task(_trial_job, fresh_process=True)
 
 
 def run_trial(spec: TrialSpec, trials_dir: str | Path) -> dict:
