@@ -284,13 +284,18 @@ class SceneMonitor:
 
     # -- the box's contents: looked at after each placement ------------------------------------
     def look_into_box(self, t_s: float, out: ControlOutput) -> None:
-        """Once the hand is away from the box after a release over it, and the arm hides none of
-        the box's inside from the head camera, a fresh Xtion frame of the box's inside: what stands in it replaces the collision world's
+        """Once the hand is away from the box after a release over it, the robot is not moving on
+        its own, and the arm hides none of the box's inside from the head camera, a fresh Xtion frame of the box's inside: what stands in it replaces the collision world's
         ``in_box`` obstacle (:func:`~sharedgrasp.box_contents.perceive_box_contents`). Under
         assistance only (direct control has no perception). A failed look, or a model a robot link
         is within ``HAND_CLEAR_M`` of, leaves the world as it was and is tried at the next check."""
         motion, camera = self.loop.motion, self._box_camera
         if motion is None or camera is None or self._planner is None:
+            return
+        if out.state.value == "grasping" or self.loop.controller.placing:
+            # The robot is moving on its own along a motion checked in the world as it was: a model
+            # appearing under it would have the guard stop the arm short (measured: a look during
+            # a takeover held the arm off the pre-grasp, and the grasp was abandoned).
             return
         robot = self.scene.robot
         if not self._box.hand_away(robot.link_pose(self.arm.ee_frame)[:3, 3]):

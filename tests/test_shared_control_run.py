@@ -99,6 +99,10 @@ def test_the_robot_looks_into_the_box_and_models_the_placed_bottles_tops(sc_run)
 
     result, state, _ = sc_run
     assert state["looks"] and all(r["kept"] for r in result.summary["box_looks"] if r["outcome"] == "kept")
+    # Never while the robot moves on its own (a model appearing under a planned motion).
+    t, states = result.trajectory.column("t_s"), result.trajectory.column("state")
+    for look in result.summary["box_looks"]:
+        assert states[int(np.argmin(np.abs(t - look["t_s"])))] != "grasping"
     seen, tops = state["looks"][-1]
     assert seen is not None and tops
     for top in tops:
