@@ -127,17 +127,17 @@ def _cycle(cases):
     return itertools.cycle(range(len(cases)))
 
 
-def test_ours(benchmark, cases, library):
-    from sharedgrasp.perception.matching import TemplateMatcher
-
-    matcher = TemplateMatcher(library)
+def _bench_matcher(benchmark, matcher, cases, rounds_per_case: int):
+    """Time ``matcher`` over the cases in turn (wall, by the benchmark), then match each case once
+    more for its result and its CPU time [ms]: on a shared machine the wall time also counts other
+    processes' turns."""
     order = _cycle(cases)
 
     def run():
         c = cases[next(order)]
         return matcher.match(c.points_base, camera_position_base=c.camera_base, plane_base=c.plane_base)
 
-    benchmark.pedantic(run, rounds=5 * len(cases), warmup_rounds=3)
+    benchmark.pedantic(run, rounds=rounds_per_case * len(cases), warmup_rounds=3)
     results, cpu_ms = [], []
     for c in cases:
         t0 = time.process_time()
@@ -145,7 +145,13 @@ def test_ours(benchmark, cases, library):
             matcher.match(c.points_base, camera_position_base=c.camera_base, plane_base=c.plane_base)
         )
         cpu_ms.append(1e3 * (time.process_time() - t0))
-    # CPU time: on a shared machine the wall time also counts other processes' turns.
+    return results, cpu_ms
+
+
+def test_ours(benchmark, cases, library):
+    from sharedgrasp.perception.matching import TemplateMatcher
+
+    results, cpu_ms = _bench_matcher(benchmark, TemplateMatcher(library), cases, rounds_per_case=5)
     benchmark.extra_info["cpu_ms_median"] = float(np.median(cpu_ms))
     benchmark.extra_info["wall_ms_median_inside_match"] = float(np.median([r.time_ms for r in results]))
     _report("ours", cases, [(r.template_name, r.T_base_object) for r in results], benchmark)
@@ -155,22 +161,11 @@ def test_ours_mixed_scene(benchmark, mixed_cases, library):
     from sharedgrasp.experiments.compensate_eval import orientation_error_deg, yaw_symmetries_deg
     from sharedgrasp.perception.matching import TemplateMatcher
 
-    matcher = TemplateMatcher(library)
-    order = _cycle(mixed_cases)
-
-    def run():
-        c = mixed_cases[next(order)]
-        return matcher.match(c.points_base, camera_position_base=c.camera_base, plane_base=c.plane_base)
-
-    benchmark.pedantic(run, rounds=3 * len(mixed_cases), warmup_rounds=3)
-    results, cpu_ms = [], {}
-    for c in mixed_cases:
-        t0 = time.process_time()
-        results.append(
-            matcher.match(c.points_base, camera_position_base=c.camera_base, plane_base=c.plane_base)
-        )
-        cpu_ms.setdefault(c.name, []).append(1e3 * (time.process_time() - t0))
-    benchmark.extra_info["cpu_ms_median_per_object"] = {k: float(np.median(v)) for k, v in cpu_ms.items()}
+    results, cpu_ms = _bench_matcher(benchmark, TemplateMatcher(library), mixed_cases, rounds_per_case=3)
+    per_object: dict[str, list[float]] = {}
+    for c, ms in zip(mixed_cases, cpu_ms, strict=True):
+        per_object.setdefault(c.name, []).append(ms)
+    benchmark.extra_info["cpu_ms_median_per_object"] = {k: float(np.median(v)) for k, v in per_object.items()}
     turns = {t.name: yaw_symmetries_deg(t) for t in library if not t.symmetric}
     orientation = [
         orientation_error_deg(r.T_base_object, c.T_base_object, turns[c.name])

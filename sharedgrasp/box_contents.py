@@ -29,6 +29,7 @@ camera.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import coal
 import numpy as np
@@ -54,7 +55,8 @@ MIN_CELL_POINTS = 3  # fewer points in a cell are noise (flying pixels at depth 
 # deviations above the surface).
 TOP_QUANTILE = 0.9
 # The end-effector this far outside the box's inner rectangle (horizontally) before a look [m]:
-# the hand's longest reach below the end-effector frame is about 0.1 m.
+# a margin for the fingers and the palm around the end-effector frame (assumed; the model is
+# kept only with every link clear of it, HAND_CLEAR_M below).
 HAND_AWAY_M = 0.10
 # The look waits until the robot hides none of these points of the box's inside from the camera
 # (a grid on the floor and at the rim): measured, the arm reaching back from the box hid the
@@ -92,14 +94,17 @@ class BoxInside:
         object.__setattr__(self, "inner_min_m", lo)
         object.__setattr__(self, "inner_max_m", hi)
 
+    def between_walls(self, points_base: np.ndarray) -> np.ndarray:
+        """Mask (N,) of the points (N, 3) [m] between the walls, less ``WALL_MARGIN_M``."""
+        lo, hi = self.inner_min_m[:2] + WALL_MARGIN_M, self.inner_max_m[:2] - WALL_MARGIN_M
+        xy = np.asarray(points_base, dtype=float)[:, :2]
+        return np.all((xy > lo) & (xy < hi), axis=1)
+
     def contents_mask(self, points_base: np.ndarray) -> np.ndarray:
         """Mask (N,) of the points (N, 3) [m] between the walls (less ``WALL_MARGIN_M``), from
         ``ABOVE_FLOOR_M`` to ``MAX_HEIGHT_M`` above the floor."""
-        p = np.asarray(points_base, dtype=float)
-        lo, hi = self.inner_min_m[:2] + WALL_MARGIN_M, self.inner_max_m[:2] - WALL_MARGIN_M
-        height = p[:, 2] - self.inner_min_m[2]
-        inside = np.all((p[:, :2] > lo) & (p[:, :2] < hi), axis=1)
-        return inside & (height > ABOVE_FLOOR_M) & (height < MAX_HEIGHT_M)
+        height = np.asarray(points_base, dtype=float)[:, 2] - self.inner_min_m[2]
+        return self.between_walls(points_base) & (height > ABOVE_FLOOR_M) & (height < MAX_HEIGHT_M)
 
     def hand_away(self, p_base_ee: np.ndarray) -> bool:
         """Whether the end-effector (3,) [m] is more than ``HAND_AWAY_M`` outside the inner
@@ -108,6 +113,7 @@ class BoxInside:
         outside = np.maximum(self.inner_min_m[:2] - xy, 0.0) + np.maximum(xy - self.inner_max_m[:2], 0.0)
         return bool(np.linalg.norm(outside) > HAND_AWAY_M)
 
+    @cached_property
     def view_points(self) -> np.ndarray:
         """Points (2 VIEW_GRID^2, 3) [m] whose lines of sight must be clear for a look: a grid
         over the inside (less the wall margin), on the floor and at the rim."""
@@ -167,9 +173,8 @@ def perceive_box_contents(
     p = np.asarray(points_base, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or not np.isfinite(p).all():
         raise PerceptionError(f"the scene cloud must be finite points of shape (N, 3), got {p.shape}")
-    lo, hi = box.inner_min_m, box.inner_max_m
-    between_walls = np.all((p[:, :2] > lo[:2] + WALL_MARGIN_M) & (p[:, :2] < hi[:2] - WALL_MARGIN_M), axis=1)
-    on_floor = between_walls & (np.abs(p[:, 2] - lo[2]) <= ABOVE_FLOOR_M)
+    floor_z_m = float(box.inner_min_m[2])
+    on_floor = box.between_walls(p) & (np.abs(p[:, 2] - floor_z_m) <= ABOVE_FLOOR_M)
     if np.count_nonzero(on_floor) < MIN_CELL_POINTS:
         raise PerceptionError(
             "no point of the box's floor in the frame: the camera does not see into the box"
@@ -180,4 +185,4 @@ def perceive_box_contents(
     corners, tops = column_heights(p[contents], box)
     if not len(tops):
         return None
-    return Obstacle(IN_BOX, columns_mesh(corners, tops, float(lo[2])), np.eye(4))
+    return Obstacle(IN_BOX, columns_mesh(corners, tops, floor_z_m), np.eye(4))

@@ -346,8 +346,9 @@ class Session:
 
     def _box_camera(self) -> ZedDepth:
         """The head's stereo depth for the looks into the box: the ZED Mini's left camera at WVGA
-        (the SDK computes depth at the capture resolution; WVGA renders in a quarter of HD720's
-        time and its 5.6 mm depth error at 0.7 m is under the 1.5 cm columns it feeds)."""
+        (the SDK computes depth at the capture resolution; in the default run of seed 0 a look
+        took 0.46 s against 2.7 s at HD720, and its 5.6 mm depth error at 0.7 m is under the
+        1.5 cm columns it feeds)."""
         return ZedDepth(ZedMini.on_robot(self.robot, ZedConfig(mode="WVGA")), seed=self.seed)
 
     def _fixture_obstacles(self) -> tuple[Obstacle, ...]:

@@ -300,7 +300,7 @@ class SceneMonitor:
         robot = self.scene.robot
         if not self._box.hand_away(robot.link_pose(self.arm.ee_frame)[:3, 3]):
             return
-        if robot.hides(camera.zed.left.current_pose()[:3, 3], self._box.view_points()):
+        if robot.hides(camera.zed.left.current_pose()[:3, 3], self._box.view_points):
             return  # the arm is in the way: look once it has moved on
         t0 = time.perf_counter()
         record = {"t_s": round(t_s, 3), "cells": 0, "kept": False}

@@ -46,15 +46,13 @@ def captures():
     from sharedgrasp.experiments.template_builder import (
         SimCapture,
         TemplateBuildConfig,
+        capture_segmenter,
         nearest_cluster,
         robot_joint_positions,
     )
-    from sharedgrasp.perception.segmentation import RobotSelfFilter, Segmenter
 
     config = TemplateBuildConfig()
-    segmenter = Segmenter(
-        config.segmentation, RobotSelfFilter(padding_m=config.segmentation.self_filter_padding_m)
-    )
+    segmenter = capture_segmenter(config)
     out = []
     with SimCapture(config.scene, seed=3) as capture:
         scene = capture.scene

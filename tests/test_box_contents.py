@@ -18,7 +18,7 @@ from sharedgrasp.box_contents import (
     perceive_box_contents,
 )
 from sharedgrasp.errors import ConfigError, InputError, PerceptionError
-from sharedgrasp.motion.world import CollisionWorld
+from sharedgrasp.motion.world import CollisionWorld, Obstacle
 from sharedgrasp.sim.zed import DISPARITY_SD_PX, ZedConfig, ZedDepth, ZedMini
 
 FLOOR_Z_M = 0.508
@@ -70,8 +70,6 @@ def test_columns_are_the_cells_with_enough_points_at_their_points_height():
 def test_the_mesh_is_solid_boxes_from_the_floor_to_each_top():
     corners = np.array([[0.50, -0.50], [0.50 + CELL_M, -0.50]])
     tops = np.array([0.70, 0.60])
-    from sharedgrasp.motion.world import Obstacle
-
     model = Obstacle(IN_BOX, columns_mesh(corners, tops, FLOOR_Z_M), np.eye(4))
     assert model.geometry.num_tris == 24
     centre = corners[0] + 0.5 * CELL_M
@@ -123,7 +121,7 @@ def test_a_look_waits_for_the_hand_to_be_away_from_the_box():
     assert not BOX.hand_away(inside)
     assert not BOX.hand_away([0.55, -0.318 + 0.09, 0.8])
     assert BOX.hand_away([0.55, -0.318 + 0.11, 0.8])
-    assert BOX.view_points().shape == (50, 3)
+    assert BOX.view_points.shape == (50, 3)
 
 
 def test_the_guard_holds_the_palm_off_a_perceived_bottle_top(arm, rng):
@@ -188,7 +186,7 @@ def test_the_arm_hides_what_lies_behind_it_from_the_head(robot_world):
 
 
 def test_stereo_depth_error_grows_with_the_square_of_the_distance(robot_world):
-    world, robot = robot_world
+    _, robot = robot_world
     zed = ZedMini.on_robot(robot, ZedConfig(mode="WVGA"))
     depth = ZedDepth(zed, seed=3)
     f_px, b_m = zed.intrinsics.fx, 0.063
@@ -209,4 +207,3 @@ def test_stereo_depth_error_grows_with_the_square_of_the_distance(robot_world):
     assert np.std(z_error) == pytest.approx(1.0, abs=0.02) and abs(np.mean(z_error)) < 0.02
     with pytest.raises(ConfigError, match="disparity_sd_px"):
         ZedDepth(zed, disparity_sd_px=-1.0)
-    assert p.isConnected(world.client)

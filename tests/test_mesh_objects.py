@@ -257,16 +257,14 @@ def mug_captures():
     from sharedgrasp.experiments.template_builder import (
         SimCapture,
         TemplateBuildConfig,
+        capture_segmenter,
         capture_template,
         nearest_cluster,
         robot_joint_positions,
     )
-    from sharedgrasp.perception.segmentation import RobotSelfFilter, Segmenter
 
     config = TemplateBuildConfig()
-    segmenter = Segmenter(
-        config.segmentation, RobotSelfFilter(padding_m=config.segmentation.self_filter_padding_m)
-    )
+    segmenter = capture_segmenter(config)
     captures = []
     with SimCapture(config.scene, seed=0) as capture:
         template = capture_template(capture, "mug", config, segmenter)
@@ -334,19 +332,17 @@ def test_identification_separates_two_bottles_5_mm_apart_in_diameter(tmp_path):
     from sharedgrasp.experiments.template_builder import (
         SimCapture,
         TemplateBuildConfig,
+        capture_segmenter,
         capture_template,
         nearest_cluster,
         robot_joint_positions,
     )
     from sharedgrasp.perception.library import TemplateLibrary
     from sharedgrasp.perception.matching import TemplateMatcher
-    from sharedgrasp.perception.segmentation import RobotSelfFilter, Segmenter
 
     files = {"thin": _bottle_file(tmp_path, "thin", 0.060), "wide": _bottle_file(tmp_path, "wide", 0.065)}
     config = TemplateBuildConfig()
-    segmenter = Segmenter(
-        config.segmentation, RobotSelfFilter(padding_m=config.segmentation.self_filter_padding_m)
-    )
+    segmenter = capture_segmenter(config)
     outcomes = []
     with SimCapture(config.scene, seed=0) as capture:
         library = TemplateLibrary(

@@ -111,8 +111,9 @@ class ControllerConfig:
     # the held object off something the operator pressed it into), the command is re-anchored
     # where the arm is: otherwise the object's release frees the arm, which drops to the command
     # at the IK's speed bound, onto what was just let go (measured in a fault run: a 12 cm drop
-    # into the box, the wrist whipped 0.072 rad in one tick). 2 cm: the arm's lag behind a still
-    # hand is under 2 mm; at a normal release it is held off by under 1.5 cm.
+    # into the box, the wrist whipped 0.072 rad in one tick). 2 cm: in the default runs of seeds 0
+    # and 103 the arm was within 1.3 cm of the command at every release (a bound above that, not
+    # a measured threshold).
     release_reanchor_m: float = 0.02
 
     def segment_duration_s(self, T_start: np.ndarray, T_goal: np.ndarray) -> float:
@@ -567,9 +568,9 @@ class SharedController:
                     return self._out(self._last_cmd.copy(), True, 0.0, math.nan)
             T_arm = fb.T_base_ee
             held_off_m = (
-                math.inf if T_arm is None else float(np.linalg.norm(T_arm[:3, 3] - inp.T_base_hand[:3, 3]))
-            )
-            if T_arm is not None and held_off_m > self.config.release_reanchor_m:
+                0.0 if T_arm is None else float(np.linalg.norm(T_arm[:3, 3] - inp.T_base_hand[:3, 3]))
+            )  # no measured pose: the arm is assumed to follow
+            if held_off_m > self.config.release_reanchor_m:
                 self._emit(
                     inp.t_s,
                     f"trigger released: {name} let go with the arm held {100 * held_off_m:.1f} cm off the "

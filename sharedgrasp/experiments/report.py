@@ -163,6 +163,9 @@ def _hand_back_kind(reason: str) -> str:
     return "other"
 
 
+CLEARANCE_SLACK_M = 1e-4  # sampling and rounding: 0.1 mm
+
+
 def came_closer_than_start(takeover: dict, clearance_m: float) -> bool:
     """Whether a planned motion came nearer to something than ``clearance_m`` [m] and than it
     started: the robot's own doing, not the operator's (a motion starting inside the clearance,
@@ -173,9 +176,6 @@ def came_closer_than_start(takeover: dict, clearance_m: float) -> bool:
         return False
     start = d_start if d_start is not None and np.isfinite(d_start) else np.inf
     return d_min < min(clearance_m, start) - CLEARANCE_SLACK_M
-
-
-CLEARANCE_SLACK_M = 1e-4  # sampling and rounding: 0.1 mm
 
 
 def robot_motion(trials: list[TrialResult], clearance_m: float | None = None) -> dict:

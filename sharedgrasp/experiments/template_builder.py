@@ -136,6 +136,14 @@ def is_symmetric(spec) -> bool:
     return spec.profile is not None or bool(spec.mesh.symmetric)
 
 
+def capture_segmenter(config: TemplateBuildConfig) -> Segmenter:
+    """The segmenter of the builder's captures: the config's segmentation with the robot's
+    self-filter at its padding."""
+    return Segmenter(
+        config.segmentation, RobotSelfFilter(padding_m=config.segmentation.self_filter_padding_m)
+    )
+
+
 def capture_template(
     capture: SimCapture,
     name,
@@ -257,9 +265,7 @@ def build_library(
     specs = [object_source_spec(n) for n in names]  # errors name the file and the field
     if not names:
         raise ConfigError(f"no objects to build; the catalogue has {known}")
-    segmenter = Segmenter(
-        config.segmentation, RobotSelfFilter(padding_m=config.segmentation.self_filter_padding_m)
-    )
+    segmenter = capture_segmenter(config)
     templates = []
     with SimCapture(
         config.scene, seed=seed, xtion_min_range_m=config.xtion_min_range_m, renderer=config.renderer

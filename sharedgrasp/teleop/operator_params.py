@@ -179,8 +179,7 @@ class OperatorParams:
       it clicks again, at most ``max_release_clicks`` = 3 times. 5 mm is a physical bound, not
       a measured value: the fingers open at 2 x 5 cm/s (the robot description's finger
       velocity), so a release that acted has opened them by at least that much within the
-      0.5 s dwell unless the object was within 5 mm of the full 9 cm opening; pad contact noise
-      is under a millimetre. People see the gripper still shut on the object and click again;
+      0.5 s dwell unless the object was within 5 mm of the full 9 cm opening. People see the gripper still shut on the object and click again;
       without it, a lost click made the operator count the pick as done while the robot still
       held the object.
 
