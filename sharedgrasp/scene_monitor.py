@@ -19,7 +19,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-from sharedgrasp.box_contents import HAND_CLEAR_M, IN_BOX, BoxInside, perceive_box_contents
+from sharedgrasp.box_contents import (
+    HAND_CLEAR_M,
+    IN_BOX,
+    BoxInside,
+    Columns,
+    columns_obstacle,
+    merge_columns,
+    seen_columns,
+)
 from sharedgrasp.errors import PerceptionError, SimulationError
 from sharedgrasp.kinematics.model import ArmModel
 from sharedgrasp.measures import DisturbanceMonitor
@@ -48,6 +56,11 @@ PUT_BACK_CLEARANCE_M = 0.15
 PUT_BACK_STILL_RAD = 0.005
 SETTLE_AFTER_OPERATOR_S = 3.0  # after the operator's last goal, time for a released object to settle
 CHECK_EVERY_TICKS = 10  # the falls, the looks again and the disturbances: at 10 Hz
+# A look into the box with part of it hidden by the arm is taken only when it would see at least
+# this many cells that no look since the release has seen (a 6 cm bottle's top covers about 12),
+# and at most every PARTIAL_LOOK_EVERY_S [s] (a look costs about 0.4 s of wall time).
+PARTIAL_LOOK_NEW_CELLS = 12
+PARTIAL_LOOK_EVERY_S = 1.0
 
 
 class SceneMonitor:
@@ -111,6 +124,7 @@ class SceneMonitor:
                     self.object_of_target[number] = oid
         self.reperceptions: list[dict] = []  # every fresh look at a moved object, for the summary
         self._box = BoxInside(scene.box.inner_min_m, scene.box.inner_max_m)
+        self._all_cells = frozenset(map(tuple, self._box.cells.tolist()))
         self.reset()
 
     def reset(self) -> None:
@@ -124,7 +138,10 @@ class SceneMonitor:
         self._q_at_last_check = self.loop.q_cmd_rad.copy()  # the arm command at the previous fall check
         self.releases_over_box: list[tuple[float, str]] = []  # (t, object) let go over the box
         self.box_looks: list[dict] = []  # every look into the box, for the summary
-        self._box_look_due = False  # something was let go over the box since the last look
+        self._box_look_due = False  # something was let go over the box since the last complete look
+        self._box_columns: Columns = {}  # the height map in the world's ``in_box``
+        self._last_box_look_t_s = -float("inf")
+        self._cells_seen: set[tuple[int, int]] = set()  # cells in view of a look kept since the release
 
     # -- per tick -----------------------------------------------------------------------------
     def update(self, tick: int, t_s: float, out: ControlOutput) -> None:
@@ -177,7 +194,7 @@ class SceneMonitor:
         released = self.object_in_hand(MAX_HOLD_DISTANCE_M)
         if released is not None and self.scene.box.above_inside(self.scene.object_centroid(released)):
             self.releases_over_box.append((t_s, released))
-            self._box_look_due = True
+            self._box_look_due, self._cells_seen = True, set()
 
     def fell_out_of_box(self) -> list[dict]:
         """Objects let go over the box and not placed after it (they fell or bounced out)."""
@@ -284,11 +301,15 @@ class SceneMonitor:
 
     # -- the box's contents: looked at after each placement ------------------------------------
     def look_into_box(self, t_s: float, out: ControlOutput) -> None:
-        """Once the hand is away from the box after a release over it, the robot is not moving on
-        its own, and the arm hides none of the box's inside from the head camera, a fresh Xtion frame of the box's inside: what stands in it replaces the collision world's
-        ``in_box`` obstacle (:func:`~sharedgrasp.box_contents.perceive_box_contents`). Under
-        assistance only (direct control has no perception). A failed look, or a model a robot link
-        is within ``HAND_CLEAR_M`` of, leaves the world as it was and is tried at the next check."""
+        """Once the hand is away from the box after a release over it and the robot is not moving
+        on its own, a fresh head-camera depth frame of the box's inside: what stands in it becomes
+        the collision world's ``in_box`` obstacle (:mod:`~sharedgrasp.box_contents`). Cells the
+        arm hides from the camera keep what earlier looks saw there; such a partial look is taken
+        only when it would see ``PARTIAL_LOOK_NEW_CELLS`` cells that no look since the release has
+        seen (at most every ``PARTIAL_LOOK_EVERY_S``), and looks stay due until every cell has
+        been seen. Under assistance only (direct control has no perception). A failed look, or a
+        model a robot link is within ``HAND_CLEAR_M`` of, leaves the world as it was and is tried
+        again (a look of the whole box at the next check, a partial one under the same rule)."""
         motion, camera = self.loop.motion, self._box_camera
         if motion is None or camera is None or self._planner is None:
             return
@@ -300,44 +321,75 @@ class SceneMonitor:
         robot = self.scene.robot
         if not self._box.hand_away(robot.link_pose(self.arm.ee_frame)[:3, 3]):
             return
-        if robot.hides(camera.zed.left.current_pose()[:3, 3], self._box.view_points):
-            return  # the arm is in the way: look once it has moved on
+        hidden = self._cells_hidden_from(camera.zed.left.current_pose()[:3, 3])
+        if hidden and not self._partial_look_worth_it(t_s, hidden):
+            return
         t0 = time.perf_counter()
-        record = {"t_s": round(t_s, 3), "cells": 0, "kept": False}
+        record = {"t_s": round(t_s, 3), "cells": 0, "hidden_cells": len(hidden), "kept": False}
         try:
             frame = camera.capture()
             self_filter = self._planner.compensator.segmenter.self_filter
             on_robot = (
                 None if self_filter is None else self_filter.mask(frame.points_base, robot.joint_positions())
             )
-            seen = perceive_box_contents(frame.points_base, self._box, on_robot=on_robot)
+            seen = seen_columns(frame.points_base, self._box, on_robot=on_robot)
         except (PerceptionError, SimulationError) as e:
             record["outcome"] = str(e)
         else:
-            record["cells"] = 0 if seen is None else seen.geometry.num_tris // 12
-            record["kept"] = self._replace_box_contents(seen)
+            columns = merge_columns(self._box_columns, seen, hidden)
+            record["cells"] = len(columns)
+            record["kept"] = self._replace_box_contents(columns)
             record["outcome"] = (
                 "kept" if record["kept"] else f"a robot link within {HAND_CLEAR_M} m of the model"
             )
-            self._box_look_due = not record["kept"]
+            if record["kept"]:
+                self._cells_seen |= self._all_cells - hidden
+            # Due until every cell has been in view of a kept look since the release.
+            self._box_look_due = self._cells_seen != self._all_cells
+        self._last_box_look_t_s = t_s
         record["wall_ms"] = round(1e3 * (time.perf_counter() - t0), 1)
         self.box_looks.append(record)
         log.info(
-            "the box looked into in %.0f ms: %d columns, %s",
+            "the box looked into in %.0f ms: %d columns (%d cells hidden by the arm), %s",
             record["wall_ms"],
             record["cells"],
+            len(hidden),
             record["outcome"],
         )
 
-    def _replace_box_contents(self, seen) -> bool:
-        """Put ``seen`` (an obstacle or None: an empty box) in place of the world's ``in_box``,
-        unless a robot link at the current command is within ``HAND_CLEAR_M`` of it (then nothing
-        changes)."""
+    def _cells_hidden_from(self, eye_m: np.ndarray) -> frozenset:
+        """The box's cells the arm hides from a camera at ``eye_m`` (3,) [m]: the line of sight to
+        the cell's centre on the floor, at the rim or at the top of its column in the model
+        (the arm can hide a top above the rim and leave both clear) meets a robot link."""
+        box, earlier = self._box, sorted(self._box_columns.items())
+        tops = np.column_stack(
+            [box.cell_centres_xy(np.array([c for c, _ in earlier], dtype=float)), [z for _, z in earlier]]
+        )
+        mask = self.scene.robot.hides(eye_m, np.vstack([box.sight_points, tops]))
+        n = len(box.sight_points)
+        return box.hidden_cells(mask[:n]) | {
+            cell for (cell, _), m in zip(earlier, mask[n:], strict=True) if m
+        }
+
+    def _partial_look_worth_it(self, t_s: float, hidden: frozenset) -> bool:
+        """Whether a look with ``hidden`` cells out of view is worth taking: it would see
+        ``PARTIAL_LOOK_NEW_CELLS`` cells that no look kept since the release has seen,
+        ``PARTIAL_LOOK_EVERY_S`` after the last."""
+        if t_s - self._last_box_look_t_s < PARTIAL_LOOK_EVERY_S:
+            return False
+        return len(self._all_cells - hidden - self._cells_seen) >= PARTIAL_LOOK_NEW_CELLS
+
+    def _replace_box_contents(self, columns: Columns) -> bool:
+        """Put the height map ``columns`` (empty: an empty box) in place of the world's
+        ``in_box``, unless a robot link at the current command is within ``HAND_CLEAR_M`` of it
+        (then nothing changes)."""
         world = self.loop.motion.world
         before = world.obstacles_list()
         others = [o for o in before if o.name != IN_BOX]
+        seen = columns_obstacle(columns, self._box)
         world.set_obstacles(others if seen is None else [*others, seen])
         if seen is None or world.distance_to(IN_BOX)(self.loop.q_cmd_rad) >= HAND_CLEAR_M:
+            self._box_columns = columns
             return True
         world.set_obstacles(before)
         return False

@@ -13,8 +13,10 @@ from sharedgrasp.box_contents import (
     MIN_CELL_POINTS,
     WALL_MARGIN_M,
     BoxInside,
+    column_cells,
     column_heights,
     columns_mesh,
+    merge_columns,
     perceive_box_contents,
 )
 from sharedgrasp.errors import ConfigError, InputError, PerceptionError
@@ -121,7 +123,38 @@ def test_a_look_waits_for_the_hand_to_be_away_from_the_box():
     assert not BOX.hand_away(inside)
     assert not BOX.hand_away([0.55, -0.318 + 0.09, 0.8])
     assert BOX.hand_away([0.55, -0.318 + 0.11, 0.8])
-    assert BOX.view_points.shape == (50, 3)
+
+
+def test_every_cell_has_two_lines_of_sight_inside_the_walls():
+    # 0.264 m / 1.5 cm: 18 cells a side, the last one partly past the wall margin.
+    assert BOX.cells.shape == (18 * 18, 2) and BOX.cells.max() == 17
+    pts = BOX.sight_points
+    assert pts.shape == (2 * 18 * 18, 3)
+    lo, hi = BOX.inner_min_m[:2] + WALL_MARGIN_M, BOX.inner_max_m[:2] - WALL_MARGIN_M
+    assert np.all((pts[:, :2] >= lo - 1e-12) & (pts[:, :2] <= hi + 1e-12))  # clipped to the margin
+    np.testing.assert_allclose(pts[: 18 * 18, 2], FLOOR_Z_M)
+    np.testing.assert_allclose(pts[18 * 18 :, 2], BOX.inner_max_m[2])
+    # A cell is hidden when either of its two lines is.
+    mask = np.zeros(len(pts), dtype=bool)
+    mask[[5, 18 * 18 + 7]] = True
+    assert BOX.hidden_cells(mask) == {tuple(BOX.cells[5]), tuple(BOX.cells[7])}
+
+
+def test_a_partial_look_keeps_what_the_arm_hides_and_updates_what_it_sees():
+    earlier = {(1, 1): 0.70, (2, 2): 0.65, (3, 3): 0.60}
+    seen = {(1, 1): 0.55, (3, 3): 0.62, (4, 4): 0.58}  # (2, 2) gone: in view, it was taken away
+    hidden = frozenset({(1, 1), (5, 5)})  # the arm hides (1, 1)'s top: its lower side was seen
+    merged = merge_columns(earlier, seen, hidden)
+    assert merged == {(1, 1): 0.70, (3, 3): 0.62, (4, 4): 0.58}
+    assert merge_columns(earlier, seen, frozenset()) == seen  # all in view: the look alone
+    assert merge_columns({}, {}, hidden) == {}
+    # Heights from points: the same cells and tops as the arrays the mesh is built from.
+    rng = np.random.default_rng(0)
+    cloud = bottle_points(rng, [0.55, -0.45])
+    cells = column_cells(cloud[BOX.contents_mask(cloud)], BOX)
+    corners, tops = column_heights(cloud[BOX.contents_mask(cloud)], BOX)
+    np.testing.assert_allclose(corners, BOX.inner_min_m[:2] + CELL_M * np.array(sorted(cells), dtype=float))
+    np.testing.assert_allclose(tops, [cells[c] for c in sorted(cells)])
 
 
 def test_the_guard_holds_the_palm_off_a_perceived_bottle_top(arm, rng):
@@ -178,9 +211,8 @@ def test_the_arm_hides_what_lies_behind_it_from_the_head(robot_world):
     p_head = robot.link_pose("zed_left_optical_frame")[:3, 3]
     p_hand = robot.link_pose("gripper_link")[:3, 3]
     behind = p_head + 2.0 * (p_hand - p_head)  # on the line of sight through the hand
-    assert robot.hides(p_head, behind[None])
     aside = p_hand + [0.0, 0.0, 0.6]  # well above the arm
-    assert not robot.hides(p_head, aside[None])
+    np.testing.assert_array_equal(robot.hides(p_head, np.stack([behind, aside, behind])), [True, False, True])
     with pytest.raises(InputError, match="finite"):
         robot.hides(p_head, np.array([[np.nan, 0.0, 0.0]]))
 
@@ -207,3 +239,20 @@ def test_stereo_depth_error_grows_with_the_square_of_the_distance(robot_world):
     assert np.std(z_error) == pytest.approx(1.0, abs=0.02) and abs(np.mean(z_error)) < 0.02
     with pytest.raises(ConfigError, match="disparity_sd_px"):
         ZedDepth(zed, disparity_sd_px=-1.0)
+
+
+def test_the_floors_noise_and_the_walls_seen_through_it_are_not_columns(rng):
+    """The ZED's depth at the box's floor has an SD of about 1 cm: the floor's upper noise tail
+    and the far walls' faces spread inward are no columns; a bottle's top against a wall is."""
+    floor = floor_points(rng, n=20000)
+    floor[:, 2] += rng.normal(0.0, 0.0085, len(floor))  # 1.8 SDs above: 4 % of them over 1.5 cm
+    assert np.mean(floor[:, 2] - FLOOR_Z_M > ABOVE_FLOOR_M) > 0.02
+    face = np.column_stack([rng.uniform(0.43, 0.67, 6000), np.full(6000, BOX.inner_min_m[1]),
+                            rng.uniform(FLOOR_Z_M, BOX.inner_max_m[2], 6000)])  # fmt: skip
+    face[:, 1] += np.abs(rng.normal(0.0, 0.006, len(face)))  # the face, 6 mm sideways noise inward
+    assert perceive_box_contents(np.vstack([floor, face]), BOX) is None
+    xy = np.array([0.55, BOX.inner_min_m[1] + 0.0325])  # standing against the wall
+    top = bottle_points(rng, xy)
+    model = perceive_box_contents(np.vstack([floor, face, top]), BOX)
+    assert model is not None
+    assert sphere_distance_m(model, [*xy, FLOOR_Z_M + 0.215 + 0.02]) == pytest.approx(0.018, abs=0.004)

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from sharedgrasp.box_contents import columns_obstacle
 from sharedgrasp.config import from_dict
 from sharedgrasp.kinematics.model import ArmModel
 from sharedgrasp.pipeline import RunConfig, Session
@@ -20,8 +21,9 @@ def sc_run():
     looks = []  # per kept look into the box: the model and the tops of the bottles standing in it
     replace = session.monitor._replace_box_contents
 
-    def look(seen):
-        kept = replace(seen)
+    def look(columns):
+        kept = replace(columns)
+        seen = columns_obstacle(columns, session.monitor._box)
         scene = session.scene
         tops = [
             scene.object_pose(oid)[:3, 3] + [0.0, 0.0, scene.objects[oid].model.profile.height_m]
@@ -92,8 +94,8 @@ def test_the_collision_world_carries_the_grasped_bottle_exactly_while_the_operat
 
 
 def test_the_robot_looks_into_the_box_and_models_the_placed_bottles_tops(sc_run):
-    """After a placement, once the hand is away and the arm hides nothing of the box, the head's
-    stereo depth models what stands in the box: the model reaches each upright bottle's top
+    """After a placement, once the hand is away (the arm hiding part of the box or none), the
+    head's stereo depth models what stands in the box: the model reaches each upright bottle's top
     (within a centimetre, a cell's noise and quantile), and the world holds it as ``in_box``."""
     import coal
 

@@ -110,11 +110,11 @@ class Robot:
                 out.add(j)
         return frozenset(out)
 
-    def hides(self, p_from_m: np.ndarray, points_m: np.ndarray) -> bool:
-        """Whether a link of the arm (or the gripper) lies on a line of sight from ``p_from_m`` (3,)
-        to any of ``points_m`` (N, 3) [m] (base frame): the robot's own geometry, as a camera on
-        its head would see its arm in the way. Lines start 5 cm out from ``p_from_m``, off the
-        head."""
+    def hides(self, p_from_m: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+        """Which of ``points_m`` (N, 3) [m] (base frame) a link of the arm (or the gripper) hides
+        from ``p_from_m`` (3,): a mask (N,), true where the line of sight meets the robot's own
+        geometry first, as a camera on its head would see its arm in the way. Lines start 5 cm
+        out from ``p_from_m``, off the head."""
         p_from = np.asarray(p_from_m, dtype=float)
         targets = np.asarray(points_m, dtype=float).reshape(-1, 3)
         if not (np.isfinite(p_from).all() and p_from.shape == (3,) and np.isfinite(targets).all()):
@@ -124,7 +124,7 @@ class Robot:
         direction = targets - p_from
         starts = p_from + 0.05 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
         hits = p.rayTestBatch(starts.tolist(), targets.tolist(), physicsClientId=self.client)
-        return any(h[0] == self.body_id and h[1] in self._arm_links for h in hits)
+        return np.array([h[0] == self.body_id and h[1] in self._arm_links for h in hits], dtype=bool)
 
     # -- lookup ---------------------------------------------------------------------------
     def joint_index(self, name: str) -> int:
