@@ -118,6 +118,13 @@ class BoxInside:
         xy = np.asarray(points_base, dtype=float)[:, :2]
         return np.all((xy > lo) & (xy < hi), axis=1)
 
+    def crop_mask(self, points_base: np.ndarray) -> np.ndarray:
+        """Mask (N,) of the points (N, 3) [m] a look needs (:func:`seen_columns` gives the same
+        on them as on the whole cloud): between the walls (less ``WALL_MARGIN_M``), from
+        ``ABOVE_FLOOR_M`` below the floor to ``MAX_HEIGHT_M`` above it."""
+        height = np.asarray(points_base, dtype=float)[:, 2] - self.inner_min_m[2]
+        return self.between_walls(points_base) & (height >= -ABOVE_FLOOR_M) & (height < MAX_HEIGHT_M)
+
     def contents_mask(self, points_base: np.ndarray) -> np.ndarray:
         """Mask (N,) of the points (N, 3) [m] a height map is made of: between the walls (less
         ``WALL_MARGIN_M``), not the walls themselves (within ``WALL_BAND_M`` of a wall's inner

@@ -328,11 +328,11 @@ class SceneMonitor:
         record = {"t_s": round(t_s, 3), "cells": 0, "hidden_cells": len(hidden), "kept": False}
         try:
             frame = camera.capture()
+            # The box's part of the frame only: the self-filter over the whole frame took 0.5 s.
+            points = frame.points_base[self._box.crop_mask(frame.points_base)]
             self_filter = self._planner.compensator.segmenter.self_filter
-            on_robot = (
-                None if self_filter is None else self_filter.mask(frame.points_base, robot.joint_positions())
-            )
-            seen = seen_columns(frame.points_base, self._box, on_robot=on_robot)
+            on_robot = None if self_filter is None else self_filter.mask(points, robot.joint_positions())
+            seen = seen_columns(points, self._box, on_robot=on_robot)
         except (PerceptionError, SimulationError) as e:
             record["outcome"] = str(e)
         else:

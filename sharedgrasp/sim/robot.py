@@ -123,7 +123,8 @@ class Robot:
             )
         direction = targets - p_from
         starts = p_from + 0.05 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
-        hits = p.rayTestBatch(starts.tolist(), targets.tolist(), physicsClientId=self.client)
+        # Every core: the rays are independent, so the hits are the same with any thread count.
+        hits = p.rayTestBatch(starts.tolist(), targets.tolist(), numThreads=0, physicsClientId=self.client)
         return np.array([h[0] == self.body_id and h[1] in self._arm_links for h in hits], dtype=bool)
 
     # -- lookup ---------------------------------------------------------------------------
