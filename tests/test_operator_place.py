@@ -42,12 +42,14 @@ class HoldingPlant:
         box_xy_m: tuple[np.ndarray, np.ndarray] | None = None,
         ledge_min_x_m: float = -np.inf,
         free_spot_xy_m: np.ndarray | None = None,
+        cap: tuple[np.ndarray, float, float] | None = None,
     ):
         self.mapper = mapper
         self.ledge_z_m = ledge_z_m  # the held object cannot go below this (it rests on a rim) ...
         self.ledge_min_x_m = ledge_min_x_m  # ... where its x is at least this
         self.free_spot_xy_m = free_spot_xy_m  # the view's free space on the box floor, if any
         self.box_xy_m = box_xy_m  # (lo, hi) of the box's inside in x-y; None: everywhere
+        self.cap = cap  # (x-y, radius, height above the floor) of an object standing in the box
         self.T = mapper.map(P_HAND0, q_hand0)
         self.held = False
         self.p_object = self.T[:3, 3] - [0.0, 0.0, GRASP_ABOVE_BOTTOM_M]  # bottom centre
@@ -55,6 +57,7 @@ class HoldingPlant:
         self._history = [self.p_object.copy()] * 10
         self.release: tuple[float, float, float] | None = None  # (t, true gap, object speed)
         self.released_over_box: bool | None = None
+        self.released_on_cap: bool | None = None
         self.z_after_release: list[float] = []
         self.path: list[np.ndarray] = []  # the object's bottom centre, every sample
 
@@ -66,8 +69,16 @@ class HoldingPlant:
         if self.box_xy_m is not None and not self.over_box():
             to_centre = (self.box_xy_m[0] + self.box_xy_m[1]) / 2 - self.p_object[:2]
         to_free = None if self.free_spot_xy_m is None else self.free_spot_xy_m - self.p_object[:2]
-        gap_m = float(self.p_object[2] - FLOOR_Z_M)
-        return PlaceView(gap_m, float(np.linalg.norm(self.v_object)), to_centre, to_free)
+        support_z, on_cap = self.support_z_m()
+        gap_m = float(self.p_object[2] - support_z)
+        return PlaceView(gap_m, float(np.linalg.norm(self.v_object)), to_centre, to_free, 0.0, on_cap)
+
+    def support_z_m(self) -> tuple[float, bool]:
+        """The surface under the held object (the floor, or the cap under it) and whether it is
+        the cap: the held object (radius 3 cm) over the cap when their discs overlap."""
+        if self.cap is not None and np.linalg.norm(self.p_object[:2] - self.cap[0]) < self.cap[1] + 0.03:
+            return FLOOR_Z_M + self.cap[2], True
+        return FLOOR_Z_M, False
 
     def over_box(self) -> bool:
         lo, hi = self.box_xy_m if self.box_xy_m is not None else (-np.inf, np.inf)
@@ -85,11 +96,13 @@ class HoldingPlant:
                 float(self.p_object[2] - FLOOR_Z_M),
                 float(np.linalg.norm(self.v_object)),
             )
+            self.released_on_cap = self.support_z_m()[1]
             self.released_over_box = self.over_box()
         if self.held:
             self.p_object = self.T[:3, 3] - [0.0, 0.0, GRASP_ABOVE_BOTTOM_M]
             if self.p_object[0] >= self.ledge_min_x_m:
                 self.p_object[2] = max(self.p_object[2], self.ledge_z_m)  # it slips in the fingers
+            self.p_object[2] = max(self.p_object[2], self.support_z_m()[0])  # it rests on the cap
         elif self.release is not None:
             self.p_object[2] = FLOOR_Z_M
             self.z_after_release.append(float(self.T[2, 3]))
@@ -233,6 +246,20 @@ def test_an_object_seen_outside_the_box_is_not_let_go_there_but_moved_over_it():
     assert plant0.released_over_box is False
 
 
+def test_an_object_over_another_in_the_box_is_not_let_go_on_its_top_but_moved_to_the_free_space():
+    """A bottle's cap 21.5 cm high stands under the release goal (x = 0.5 m), the view's free
+    space at x = 0.40 m: the operator, seeing the held object over that object, does not put it
+    down on the cap (it would topple); it moves it over the free space and lets it go on the floor."""
+    cap = {"cap": (np.array([0.5, 0.3]), 0.0325, 0.215), "free_spot_xy_m": np.array([0.40, 0.30])}
+    op, plant = run(2, t_end=60.0, **cap)
+    assert any(e.kind == "re-aim" and e.detail.startswith("over an object in the box") for e in op.events)
+    assert plant.release is not None and op.done and not plant.released_on_cap
+    assert plant.release[1] < 0.02  # on the floor, a few millimetres up
+    # A negative control: without re-aiming it is let go on the cap.
+    _, plant0 = run(2, t_end=60.0, params=OperatorParams(max_place_reaims=0), **cap)
+    assert plant0.released_on_cap
+
+
 def test_re_aiming_is_bounded():
     """A box of no width, which the object is never over: let go after the retries."""
     point = (np.array([0.5, 0.45]), np.array([0.5, 0.45]))
@@ -274,6 +301,7 @@ def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_objec
         view = place_view_in_scene(scene, p_ee)
         assert view.gap_m == pytest.approx(0.03, abs=1e-6) and view.speed_m_s == 0.0
         assert view.to_free_spot_m is None  # over free floor: nothing to catch on
+        assert not view.over_object
         # To cross the box it must rise to 2 cm above the rim (the box is otherwise empty).
         rise = box.inner_max_m[2] + 0.02 - (box.inner_min_m[2] + 0.03)
         assert view.rise_to_clear_m == pytest.approx(rise, abs=1e-6)
@@ -288,7 +316,7 @@ def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_objec
         T[2, 3] = box.inner_min_m[2] + 2 * radius + 0.02
         scene.set_object_pose(a, T)
         view = place_view_in_scene(scene, scene.object_centroid(a))
-        assert view.gap_m == pytest.approx(0.02, abs=1e-6)
+        assert view.gap_m == pytest.approx(0.02, abs=1e-6) and view.over_object
         # Nothing within reach of an end-effector far away.
         assert place_view_in_scene(scene, p_ee + [0.0, 0.0, 1.0]) is None
         assert view.over_box

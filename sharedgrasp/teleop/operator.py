@@ -565,6 +565,12 @@ class SimulatedOperator(SharedControlResponse):
         if can_reaim and not view.over_box:
             self._reaim(t, goal, view, "object outside the box")
             return
+        if can_reaim and view.over_object and view.to_free_spot_m is not None:
+            # Over another object in the box: let go, it would stand on that object's top and
+            # topple (default study at 38918b1, trial 2_s10_sc_1: the third bottle, lowered onto
+            # the second's cap, was let go 5 mm above it and fell out of the box).
+            self._reaim(t, goal, view, "over an object in the box")
+            return
         stalled = self._lowered is not None and self._lowered[0] - gap_m < 0.5 * self._lowered[1]
         reason = None
         if view is None:

@@ -49,6 +49,8 @@ class PlaceView:
     rise_to_clear_m : float
         How far the held object's lowest point must rise to pass 2 cm above the box's rim and
         above every object in the box [m] (0 when it already does).
+    over_object : bool
+        Whether the surface under it (``gap_m``) is the top of another object, not the floor.
     """
 
     gap_m: float
@@ -56,6 +58,7 @@ class PlaceView:
     to_box_centre_m: np.ndarray | None = None
     to_free_spot_m: np.ndarray | None = None
     rise_to_clear_m: float = 0.0
+    over_object: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rise_to_clear_m) and self.rise_to_clear_m >= 0):
@@ -112,7 +115,7 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
     box = scene.box
     over_box = box.above_inside(centre_xy)
     support_z = float(box.inner_min_m[2]) if over_box else float(scene.table.top_height_m)
-    in_box = []
+    in_box, on_object = [], False
     for oid, obj in scene.objects.items():
         if oid == held:
             continue
@@ -122,8 +125,8 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
             in_box.append(PlacedObject(o_xy, float(np.max(o_hi[:2] - o_lo[:2])) / 2, float(o_hi[2])))
         overlaps = bool(np.all(o_lo[:2] < hi[:2]) and np.all(lo[:2] < o_hi[:2]))
         o_top_z = _height_span_m(scene, oid)[1]
-        if overlaps and o_top_z <= bottom_z + 0.02:  # under the held object, not beside it
-            support_z = max(support_z, o_top_z)
+        if overlaps and o_top_z <= bottom_z + 0.02 and o_top_z > support_z:  # under it, not beside it
+            support_z, on_object = o_top_z, True
     to_centre = None if over_box else (box.inner_min_m[:2] + box.inner_max_m[:2]) / 2 - centre_xy
     radius_m = float(scene.objects[held].model.profile.radius_m)
     floor = BoxPlacer(box.inner_min_m, box.inner_max_m)
@@ -138,7 +141,7 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
         to_free = floor.roomiest_spot(radius_m, in_box)[0] - centre_xy
     highest_z = max([float(box.inner_max_m[2]), *(o.top_z_m for o in in_box)])
     rise_m = max(0.0, highest_z + CLEAR_ABOVE_M - bottom_z)
-    return PlaceView(bottom_z - support_z, scene.object_speed(held), to_centre, to_free, rise_m)
+    return PlaceView(bottom_z - support_z, scene.object_speed(held), to_centre, to_free, rise_m, on_object)
 
 
 def _height_span_m(scene, object_id: str) -> tuple[float, float]:
