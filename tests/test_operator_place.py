@@ -317,6 +317,14 @@ def test_place_view_in_a_scene_measures_the_gap_to_the_box_floor_and_to_an_objec
         scene.set_object_pose(a, T)
         view = place_view_in_scene(scene, scene.object_centroid(a))
         assert view.gap_m == pytest.approx(0.02, abs=1e-6) and view.over_object
+        # Beside it, its footprint over the edge of the lying bottle's but its centre not: it
+        # would not stand on it.
+        T[1, 3] = centre[1] + radius + 0.01
+        scene.set_object_pose(a, T)
+        beside = place_view_in_scene(scene, scene.object_centroid(a))
+        assert beside.gap_m == pytest.approx(0.02, abs=1e-6) and not beside.over_object
+        T[1, 3] = centre[1]
+        scene.set_object_pose(a, T)
         # Nothing within reach of an end-effector far away.
         assert place_view_in_scene(scene, p_ee + [0.0, 0.0, 1.0]) is None
         assert view.over_box

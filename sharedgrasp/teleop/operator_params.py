@@ -210,7 +210,8 @@ class OperatorParams:
     - ``max_place_reaims``: an operator who sees the held object hanging outside the box (over
       a wall, pushed aside by what is already in it), or held up with a gap under it that a
       lowering did not close (its bottom caught on the rim or on a neighbour, or the hand
-      stopped), does not let go there: it lifts the hand back, moves it over the middle of the
+      stopped), or over another object in the box (it would stand on that object's top and
+      topple), does not let go there: it lifts the hand back, moves it over the middle of the
       box's largest free space and lowers again, up to 2 times before it lets go anyway. Not a
       measured value: a person does not release an object where it will fall outside the
       container or topple (the task's instruction); 2 bounds the retries like

@@ -50,7 +50,8 @@ class PlaceView:
         How far the held object's lowest point must rise to pass 2 cm above the box's rim and
         above every object in the box [m] (0 when it already does).
     over_object : bool
-        Whether the surface under it (``gap_m``) is the top of another object, not the floor.
+        Whether the surface under it (``gap_m``) is the top of another object and its centre is
+        over that object's footprint (its bounding box in x-y): let go, it would stand on it.
     """
 
     gap_m: float
@@ -126,7 +127,9 @@ def place_view_in_scene(scene, p_base_ee: np.ndarray) -> PlaceView | None:
         overlaps = bool(np.all(o_lo[:2] < hi[:2]) and np.all(lo[:2] < o_hi[:2]))
         o_top_z = _height_span_m(scene, oid)[1]
         if overlaps and o_top_z <= bottom_z + 0.02 and o_top_z > support_z:  # under it, not beside it
-            support_z, on_object = o_top_z, True
+            # It would stand on that object with its centre over the object's footprint.
+            support_z = o_top_z
+            on_object = bool(np.all(o_lo[:2] <= centre_xy) and np.all(centre_xy <= o_hi[:2]))
     to_centre = None if over_box else (box.inner_min_m[:2] + box.inner_max_m[:2]) / 2 - centre_xy
     radius_m = float(scene.objects[held].model.profile.radius_m)
     floor = BoxPlacer(box.inner_min_m, box.inner_max_m)
