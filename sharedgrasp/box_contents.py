@@ -13,8 +13,8 @@ The model is a height map, as a real robot's planning scene keeps an occupancy m
 depth camera sees rather than objects it could identify: the points between the walls, off the
 robot (the segmenter's self-filter) and not on the walls (:meth:`BoxInside.contents_mask`),
 binned in ``CELL_M`` cells; each cell whose points lie mostly more than ``ABOVE_FLOOR_M`` above
-the floor is a column from the floor to the top of those points. Template matching was tried first and
-rejected: from the head's one view, bottles standing together in the box merge into one
+the floor is a column from the floor to the top of those points. Template matching was tried
+first and rejected: from the head's one view, bottles standing together in the box merge into one
 cluster, the arm hides parts of them, and the partial scans matched the wrong templates (a
 bottle cut off by the arm matched the 15 cm box) or none (bounding cylinders of 10 cm radius
 over two bottles). Columns need neither: the tops, which the elevated camera sees, are where the
@@ -75,12 +75,12 @@ TOP_QUANTILE = 0.9
 HAND_AWAY_M = 0.10
 # A look needs the camera's view of the box; where the arm hides part of it, what is hidden is
 # kept from the earlier looks. A cell is hidden when a robot link lies on the line of sight from
-# the camera to the cell's centre on the floor or at the rim. Measured: the arm reaching back
+# the camera to the cell's centre on the floor, at the rim or at its column's top (see
+# ``SceneMonitor.look_into_box`` for when a look is taken). Measured: the arm reaching back
 # from the box hid the placed bottles' tops in the first looks of a default run, which then
 # modelled 7-9 columns of their lower sides only; and in one default run (seed 118, fae9c98) the
 # arm hid part of the box at every check after both placements, so that run never looked, and
 # the third bottle, lowered onto the two placed ones the world did not know of, tilted the first.
-# A partial look (some cells hidden) leaves the look due; one with every cell in view ends it.
 # A new model is kept only when every robot link is at least this far from it [m]: above the
 # guard's influence distance, so a model never appears inside the guard's reach.
 HAND_CLEAR_M = 0.04
