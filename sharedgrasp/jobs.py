@@ -72,8 +72,8 @@ class Task:
     setup : ``(*setup_args) -> context``, called once per worker process; ``None`` gives context ``None``.
     teardown : ``(context) -> None``, called when a local worker finishes (e.g. to close a simulator);
         a Ray worker's context lives as long as the worker process.
-    fresh_process : run every job in a process of its own (a local worker, or a Ray worker with
-        ``max_calls=1``), started for it: for jobs whose results would otherwise depend on what
+    fresh_process : run every job in a process of its own (a local worker, or on Ray a process
+        the Ray worker starts for it), started for it: for jobs whose results would otherwise depend on what
         ran before them in the same process (measured: a study trial's simulation diverged after
         another trial had run in its worker; see ``docs/reliability.md``).
     """
@@ -523,11 +523,15 @@ class RayBackend:
         ray = import_ray()
         owned_temp = self._init(ray)
         try:
-            options = {"max_calls": 1} if task.fresh_process else {}
-            remote = ray.remote(num_cpus=1, max_retries=self.max_retries, **options)(_ray_job)
-            setup_ref = ray.put((task.setup, task.setup_args))
-            token = uuid.uuid4().hex  # identifies this run's setup in the workers' cache
-            refs = {remote.remote(task.run, setup_ref, token, job.payload): job.id for job in jobs}
+            if task.fresh_process:
+                remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_ray_fresh_job)
+                task_ref = ray.put(pickle.dumps(task))
+                refs = {remote.remote(task_ref, job.payload, self.max_retries): job.id for job in jobs}
+            else:
+                remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_ray_job)
+                setup_ref = ray.put((task.setup, task.setup_args))
+                token = uuid.uuid4().hex  # identifies this run's setup in the workers' cache
+                refs = {remote.remote(task.run, setup_ref, token, job.payload): job.id for job in jobs}
             try:
                 while refs:
                     done, _ = ray.wait(list(refs), num_returns=1)
@@ -582,6 +586,38 @@ def _ray_job(run: Callable, setup: tuple, token: str, payload: Any) -> tuple[dic
     if setup_error is not None:
         return None, setup_error, setup_tb
     return _attempt(run, context, payload)
+
+
+def _ray_fresh_job(task_pickle: bytes, payload: Any, max_retries: int) -> tuple[dict | None, str | None, str]:
+    """A Ray task of a ``fresh_process`` task: the job runs in a process of its own, started from
+    this Ray worker's fork server as the local backend starts its workers, so a job costs what a
+    local one does (a fresh Ray worker per job, ``max_calls=1``, cost about 0.8 s more: measured
+    with ``benchmarks/bench_jobs.py``). A job whose process dies runs again in a new one, at most
+    ``max_retries`` times, as on the local backend."""
+    import multiprocessing as mp
+
+    prepare_worker_environment()
+    ctx = mp.get_context("forkserver")
+    exitcode = None
+    for _ in range(max_retries + 1):
+        parent, child = ctx.Pipe()
+        process = ctx.Process(target=_local_worker, args=(child, task_pickle), daemon=True)
+        process.start()
+        child.close()
+        try:
+            parent.send(("ray", payload))
+            _, files, error, tb = parent.recv()
+        except (EOFError, OSError):  # the job's process died in the middle of it
+            process.join(5.0)
+            exitcode = process.exitcode
+            continue
+        try:
+            parent.send(None)
+        except OSError:
+            pass
+        process.join(30.0)
+        return files, error, tb
+    return None, f"its worker process died {max_retries + 1} times (last exit code {exitcode})", ""
 
 
 def make_backend(name: str = "local", *, workers: int = 0, address: str | None = None) -> Backend:

@@ -295,6 +295,31 @@ def test_ray_gives_the_local_results_and_retries_a_killed_worker(ray_instance, t
     assert ray_instance.is_initialized()  # a caller's instance is used and left running
 
 
+def test_ray_runs_a_fresh_process_task_in_a_process_per_job_and_retries_a_killed_one(
+    ray_instance, tmp_path, log_dir
+):
+    """On Ray a ``fresh_process`` job runs in a process the Ray worker starts for it: one setup
+    per attempt, each in a new process (not the Ray worker's, not the driver's); a job whose
+    process is killed runs again; the results are the local backend's."""
+    fresh = Task(_job, setup=_setup, setup_args=(str(log_dir),), fresh_process=True)
+    jobs = _jobs(log_dir, n=4, j2={"kill": "first", "sleep_s": 0.2})
+    ray_run = run_jobs(
+        jobs, tmp_path / "ray", fresh, design=DESIGN, backend=make_backend("ray"), progress=False
+    )
+    assert sorted(ray_run.ran) == ["j0", "j1", "j2", "j3"] and not ray_run.failed
+    assert _attempts(log_dir, "j2") == 2 and _attempts(log_dir, "j0") == 1
+    setups = (log_dir / "setups").read_text().split()
+    assert len(setups) == 5 and len(set(setups)) == 5 and str(os.getpid()) not in setups
+    for name in ("j0", "j1", "j2", "j3"):
+        assert json.loads((tmp_path / "ray" / name / "result.json").read_text())["setup_pid_is_mine"]
+    local = run_jobs(_jobs(log_dir), tmp_path / "local", fresh, design=DESIGN, backend=LocalBackend(2),
+                     progress=False)  # fmt: skip
+    assert not local.failed and _files(tmp_path / "ray") == _files(tmp_path / "local")
+    always = run_jobs(_jobs(log_dir, n=1, j0={"kill": "always"}), tmp_path / "always", fresh, design=DESIGN,
+                      backend=make_backend("ray"), progress=False)  # fmt: skip
+    assert "died" in always.failed["j0"]
+
+
 TIMINGS = {"seconds", "row_seconds_total", "wall_s", "cpu_s", "trial_cost", "real_time_factor", "software"}
 
 
