@@ -210,12 +210,6 @@ def merge_columns(earlier: Columns, seen: Columns, hidden: frozenset[tuple[int, 
     return dict(sorted(merged.items()))
 
 
-def column_heights(points_base: np.ndarray, box: BoxInside) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`column_cells` as arrays: the cells' lower corners (K, 2) [m] (x, y) and their
-    heights (K,) [m], in cell order."""
-    return columns_arrays(column_cells(points_base, box), box)
-
-
 def columns_arrays(columns: Columns, box: BoxInside) -> tuple[np.ndarray, np.ndarray]:
     """A height map's cells as lower corners (K, 2) [m] and tops (K,) [m], in cell order."""
     cells = sorted(columns)

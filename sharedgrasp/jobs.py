@@ -394,6 +394,15 @@ class _Worker:
     job: Job | None = None
 
 
+def _start_worker(ctx, task_pickle: bytes) -> _Worker:
+    """A :func:`_local_worker` process started from ``ctx`` (a fork-server context), idle."""
+    parent, child = ctx.Pipe()
+    process = ctx.Process(target=_local_worker, args=(child, task_pickle), daemon=True)
+    process.start()
+    child.close()
+    return _Worker(process, parent)
+
+
 class _ProcessPool:
     def __init__(self, task: Task, n_workers: int, max_retries: int):
         import multiprocessing as mp
@@ -404,11 +413,7 @@ class _ProcessPool:
         self.fresh_process = task.fresh_process
 
     def _start(self) -> _Worker:
-        parent, child = self.ctx.Pipe()
-        process = self.ctx.Process(target=_local_worker, args=(child, self.task_pickle), daemon=True)
-        process.start()
-        child.close()
-        return _Worker(process, parent)
+        return _start_worker(self.ctx, self.task_pickle)
 
     def run(self, jobs: Sequence[Job]) -> Iterator[Outcome]:
         from multiprocessing.connection import wait
@@ -591,8 +596,9 @@ def _ray_job(run: Callable, setup: tuple, token: str, payload: Any) -> tuple[dic
 def _ray_fresh_job(task_pickle: bytes, payload: Any, max_retries: int) -> tuple[dict | None, str | None, str]:
     """A Ray task of a ``fresh_process`` task: the job runs in a process of its own, started from
     this Ray worker's fork server as the local backend starts its workers, so a job costs what a
-    local one does (a fresh Ray worker per job, ``max_calls=1``, cost about 0.8 s more: measured
-    with ``benchmarks/bench_jobs.py``). A job whose process dies runs again in a new one, at most
+    local one does (with a fresh Ray worker per job, ``max_calls=1``, a 6-trial study took 20.8 s
+    on a running Ray instance against 18.3 s locally; this way 18.8 s against 18.1 s:
+    ``benchmarks/bench_jobs.py``). A job whose process dies runs again in a new one, at most
     ``max_retries`` times, as on the local backend."""
     import multiprocessing as mp
 
@@ -600,22 +606,15 @@ def _ray_fresh_job(task_pickle: bytes, payload: Any, max_retries: int) -> tuple[
     ctx = mp.get_context("forkserver")
     exitcode = None
     for _ in range(max_retries + 1):
-        parent, child = ctx.Pipe()
-        process = ctx.Process(target=_local_worker, args=(child, task_pickle), daemon=True)
-        process.start()
-        child.close()
+        worker = _start_worker(ctx, task_pickle)
         try:
-            parent.send(("ray", payload))
-            _, files, error, tb = parent.recv()
+            worker.conn.send(("ray", payload))
+            _, files, error, tb = worker.conn.recv()
         except (EOFError, OSError):  # the job's process died in the middle of it
-            process.join(5.0)
-            exitcode = process.exitcode
+            worker.process.join(5.0)
+            exitcode = worker.process.exitcode
             continue
-        try:
-            parent.send(None)
-        except OSError:
-            pass
-        process.join(30.0)
+        _ProcessPool._stop([worker])
         return files, error, tb
     return None, f"its worker process died {max_retries + 1} times (last exit code {exitcode})", ""
 

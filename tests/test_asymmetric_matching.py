@@ -46,33 +46,17 @@ def captures():
     from sharedgrasp.experiments.template_builder import (
         SimCapture,
         TemplateBuildConfig,
+        capture_alone,
         capture_segmenter,
-        nearest_cluster,
-        robot_joint_positions,
     )
 
     config = TemplateBuildConfig()
     segmenter = capture_segmenter(config)
     out = []
     with SimCapture(config.scene, seed=3) as capture:
-        scene = capture.scene
         for name, xy, yaw in POSES:
-            scene.add_object(name, scene.table_pose(xy, yaw), name)
-            frame = capture.xtion.capture()
-            seg = segmenter.segment(
-                frame.points_base, frame.colors, joint_positions=robot_joint_positions(scene.robot)
-            )
-            cluster = nearest_cluster(seg.clusters, np.asarray(xy))
-            out.append(
-                (
-                    name,
-                    cluster.points_base,
-                    frame.T_base_camera[:3, 3],
-                    seg.plane_base,
-                    scene.object_pose(name),
-                )
-            )
-            scene.remove_object(name)
+            frame, seg, cluster, T_true = capture_alone(capture, name, xy, yaw, segmenter)
+            out.append((name, cluster.points_base, frame.T_base_camera[:3, 3], seg.plane_base, T_true))
     return out
 
 

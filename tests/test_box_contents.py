@@ -14,7 +14,7 @@ from sharedgrasp.box_contents import (
     WALL_MARGIN_M,
     BoxInside,
     column_cells,
-    column_heights,
+    columns_arrays,
     columns_mesh,
     merge_columns,
     perceive_box_contents,
@@ -62,10 +62,10 @@ def test_columns_are_the_cells_with_enough_points_at_their_points_height():
     pts = np.column_stack([np.tile(cell, (11, 1)), heights])
     sparse = BOX.inner_min_m[:2] + CELL_M * np.array([8, 8]) + 0.5 * CELL_M
     pts = np.vstack([pts, np.column_stack([np.tile(sparse, (MIN_CELL_POINTS - 1, 1)), [0.6, 0.6]])])
-    corners, tops = column_heights(pts, BOX)
+    corners, tops = columns_arrays(column_cells(pts, BOX), BOX)
     np.testing.assert_allclose(corners, [BOX.inner_min_m[:2] + CELL_M * np.array([3, 4])])
     np.testing.assert_allclose(tops, [heights[9]])
-    empty = column_heights(np.zeros((0, 3)), BOX)
+    empty = columns_arrays(column_cells(np.zeros((0, 3)), BOX), BOX)
     assert empty[0].shape == (0, 2) and empty[1].shape == (0,)
 
 
@@ -152,7 +152,7 @@ def test_a_partial_look_keeps_what_the_arm_hides_and_updates_what_it_sees():
     rng = np.random.default_rng(0)
     cloud = bottle_points(rng, [0.55, -0.45])
     cells = column_cells(cloud[BOX.contents_mask(cloud)], BOX)
-    corners, tops = column_heights(cloud[BOX.contents_mask(cloud)], BOX)
+    corners, tops = columns_arrays(cells, BOX)
     np.testing.assert_allclose(corners, BOX.inner_min_m[:2] + CELL_M * np.array(sorted(cells), dtype=float))
     np.testing.assert_allclose(tops, [cells[c] for c in sorted(cells)])
 

@@ -257,10 +257,9 @@ def mug_captures():
     from sharedgrasp.experiments.template_builder import (
         SimCapture,
         TemplateBuildConfig,
+        capture_alone,
         capture_segmenter,
         capture_template,
-        nearest_cluster,
-        robot_joint_positions,
     )
 
     config = TemplateBuildConfig()
@@ -268,23 +267,14 @@ def mug_captures():
     captures = []
     with SimCapture(config.scene, seed=0) as capture:
         template = capture_template(capture, "mug", config, segmenter)
-        scene = capture.scene
         for xy, yaw in (
             ((0.74, -0.07), 1.4),
             ((0.78, -0.15), 2.5),
             ((0.72, 0.0), -2.0),
             ((0.70, -0.12), -0.7),
         ):
-            scene.add_object("mug", scene.table_pose(xy, yaw), "mug")
-            frame = capture.xtion.capture()
-            seg = segmenter.segment(
-                frame.points_base, frame.colors, joint_positions=robot_joint_positions(scene.robot)
-            )
-            cluster = nearest_cluster(seg.clusters, np.asarray(xy))
-            captures.append(
-                (cluster.points_base, frame.T_base_camera[:3, 3], seg.plane_base, scene.object_pose("mug"))
-            )
-            scene.remove_object("mug")
+            frame, seg, cluster, T_true = capture_alone(capture, "mug", xy, yaw, segmenter)
+            captures.append((cluster.points_base, frame.T_base_camera[:3, 3], seg.plane_base, T_true))
     return template, captures
 
 

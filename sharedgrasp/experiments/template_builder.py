@@ -158,7 +158,9 @@ def capture_template(
     spec = object_source_spec(name)
     if not is_symmetric(spec):
         return capture_all_round(capture, spec, config, segmenter, template_name=template_name)
-    frame, result, cluster, T_true = _capture_alone(capture, spec, config, config.yaw_rad, segmenter)
+    frame, result, cluster, T_true = capture_alone(
+        capture, spec, config.position_m, config.yaw_rad, segmenter
+    )
     # The builder stands the object upright on the table: its axis is the table's normal.
     axis = estimate_axis(cluster.points_base, config.axis, direction_base=result.plane_base[:3])
     return template_from_capture(
@@ -173,17 +175,18 @@ def capture_template(
     )
 
 
-def _capture_alone(capture: SimCapture, spec, config: TemplateBuildConfig, yaw_rad: float, segmenter):
-    """The object alone on the table at ``config.position_m`` and ``yaw_rad``, one Xtion frame:
-    (frame, segmentation, the object's cluster, its true pose); the object is removed again."""
+def capture_alone(capture: SimCapture, spec, position_m, yaw_rad: float, segmenter):
+    """The object (a spec or a catalogue name) alone on the table at ``position_m`` (x, y) and
+    ``yaw_rad``, one Xtion frame: (frame, segmentation, the object's cluster, its true pose); the
+    object is removed again."""
     scene = capture.scene
-    scene.add_object(spec, scene.table_pose(config.position_m, yaw_rad), "template_object")
+    scene.add_object(spec, scene.table_pose(position_m, yaw_rad), "template_object")
     try:
         frame = capture.xtion.capture()
         result = segmenter.segment(
             frame.points_base, frame.colors, joint_positions=robot_joint_positions(scene.robot)
         )
-        cluster = nearest_cluster(result.clusters, np.asarray(config.position_m))
+        cluster = nearest_cluster(result.clusters, np.asarray(position_m))
         return frame, result, cluster, scene.object_pose("template_object")
     finally:
         scene.remove_object("template_object")
@@ -204,7 +207,7 @@ def capture_all_round(
     points, normals, poses = [], [], []
     for yaw_deg in ALL_ROUND_YAWS_DEG:
         yaw_rad = config.yaw_rad + np.radians(yaw_deg)
-        frame, _, cluster, T_true = _capture_alone(capture, spec, config, yaw_rad, segmenter)
+        frame, _, cluster, T_true = capture_alone(capture, spec, config.position_m, yaw_rad, segmenter)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cluster.points_base))
         cloud.estimate_normals(
             o3d.geometry.KDTreeSearchParamHybrid(radius=3 * config.voxel_size_m, max_nn=30)
